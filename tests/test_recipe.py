@@ -165,38 +165,3 @@ def test_gaussian_kl_matches_torch():
     s0, s1 = torch.rand(7, 3, generator=g) + 0.1, torch.rand(7, 3, generator=g) + 0.1
     expected = kl_divergence(Independent(Normal(loc0, s0), 1), Independent(Normal(loc1, s1), 1))
     torch.testing.assert_close(gaussian_kl(loc0, s0, loc1, s1), expected)
-
-
-@pytest.mark.parametrize("surrogate", ["mixed", "pessimistic"])
-def test_fused_losses_equal_the_loss_forward(tmp_path, surrogate):
-    run = OnPolicyRun(tiny(cost_surrogate=surrogate, seed=2), tmp_path / surrogate, progress=False)
-    assert run.updater.fused
-    with torch.no_grad():
-        batch = run.env.rollout(20, run.rollout_policy)
-    run.loss.compute_advantage(batch)
-    batch.set("advantage", torch.randn_like(batch["advantage"]))  # both signs, clipped and not
-    batch.set("cost_advantage", torch.randn_like(batch["cost_advantage"]))
-    run.loss.set_multiplier(torch.tensor([0.7]))
-    with torch.no_grad():  # move the policy so that ratios differ from 1 and some are clipped
-        for p in run.actor.parameters():
-            p.add_(0.3 * torch.randn_like(p))
-    reference = run.loss(batch)
-    reference_total = reference["loss_objective"] + reference["loss_critic"] + reference["loss_cost_critic"]
-    run.optimizer.zero_grad()
-    reference_total.backward()
-    expected_grads = [p.grad.clone() for p in run.loss.parameters() if p.grad is not None]
-    fused = run.updater.fused_losses(batch)
-    for key in ("loss_objective", "loss_critic", "loss_cost_critic"):
-        torch.testing.assert_close(fused[key], reference[key])
-    assert 0 < float(reference["clip_fraction"]) < 1
-    run.optimizer.zero_grad()
-    sum(fused.values()).backward()
-    grads = [p.grad for p in run.loss.parameters() if p.grad is not None]
-    for a, b in zip(grads, expected_grads, strict=True):
-        torch.testing.assert_close(a, b)
-
-
-def test_fusion_only_where_the_math_is_the_same(tmp_path):
-    assert not OnPolicyRun(tiny(entropy_coef=0.01), tmp_path / "ent", progress=False).updater.fused
-    assert not OnPolicyRun(tiny(algo="ip3o"), tmp_path / "ip3o", progress=False).updater.fused
-    assert not OnPolicyRun(tiny(fused_update=False), tmp_path / "off", progress=False).updater.fused

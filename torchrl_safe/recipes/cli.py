@@ -56,7 +56,7 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any TrainConfig field (JSON value), e.g. --set pid_kp=0.2")
     p.add_argument("--compile", action="store_true", default=None,
-                   help="torch.compile the gradient step (faster updates after a one-off compilation)")
+                   help="torch.compile the loss module's gradient step instead of the packed step (for losses the packed step does not cover)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plot", action="store_true", help="do not write curves.png at the end")

@@ -64,10 +64,13 @@ class TrainConfig:
     - ``eval_episodes``: deterministic evaluation episodes at the end (0 = none).
     - ``threads``: torch intra-op threads (1 is fastest for these small networks, and
       avoids oversubscription when several runs share a machine).
-    - ``compile``: ``torch.compile`` the PPO family's gradient step (about 2x faster
-      updates after 10-30 s of compilation; for long runs).
-    - ``fused_update``: compute the PPO minibatch losses on plain tensors when the loss
-      allows it (same math as the loss's forward, tested equal; about 5x cheaper steps).
+    - ``compile``: ``torch.compile`` the loss module's gradient step (after 10-30 s of
+      compilation), instead of the packed step of ``fused_update``.
+    - ``fused_update``: the PPO family's packed gradient step where it is the same math
+      (the actor and both critics as one batched MLP with a hand-written backward pass,
+      and the clipped Adam step on the packed buffer; tested equal to the loss module's
+      step; about 3.5x cheaper per gradient step on CPU). See
+      :class:`~torchrl_safe.recipes.updaters.PPOUpdater`.
     - ``device``: torch device.
     - ``max_episode_steps``: override of the task's time limit.
     - ``trust_region_kl``: the KL radius delta of TRPO, TRPO-Lag and CPO (``trpo*``, ``cpo``; OmniSafe 0.01);

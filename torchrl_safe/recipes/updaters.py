@@ -15,10 +15,12 @@ from typing import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.objectives.utils import distance_loss
 
-from .models import gaussian_kl, gaussian_log_prob
 from torch import nn
+
+from .models import _LOG_SQRT_2PI, gaussian_kl
+from .packed_adam import PackedAdam
+from .packed_mlp import PackedMLPs
 
 __all__ = ["PPOUpdater"]
 
@@ -42,16 +44,21 @@ class PPOUpdater:
         minibatch_size: samples per gradient step.
         target_kl: the early-stop threshold (``None``: never stop early).
         max_grad_norm: the clip of each group's gradient norm.
-        compile: run the loss and its backward pass through ``torch.compile``
-            (about 2x faster gradient steps on CPU for [64, 64] networks, after a
-            compilation of 10-30 s per minibatch shape: worth it for long runs).
-        fused: compute the minibatch losses on plain tensors (:meth:`fused_losses`)
-            instead of through the loss module's TensorDict forward, when the loss
-            allows it (a plain :class:`~torchrl_safe.objectives.ClipPPOLagLoss` with a
-            Gaussian head, no entropy bonus, no value clipping, ``functional=False``).
-            The policy term is the loss's own ``_policy_gain`` and the critic terms
-            its ``distance_loss``: the same math, tested equal to the forward, about
-            5x cheaper per gradient step on CPU.
+        compile: run the loss module's forward and backward pass through
+            ``torch.compile`` (after a compilation of 10-30 s per minibatch shape);
+            it replaces the packed step.
+        fused: take the packed step (:meth:`_packed_step`) where it computes
+            exactly what the loss does (:meth:`can_fuse`: a plain
+            :class:`~torchrl_safe.objectives.ClipPPOLagLoss` with a Gaussian head, no
+            entropy bonus, no value clipping, ``functional=False``) and where the
+            networks and the optimiser can be packed (MLPs of the same widths on the
+            same observation, a default ``torch.optim.Adam``, one clip group per
+            network): the actor and both critics run as one batched MLP
+            (:class:`~torchrl_safe.recipes.packed_mlp.PackedMLPs`) and the clipped
+            Adam step is taken on the packed buffer
+            (:class:`~torchrl_safe.recipes.packed_adam.PackedAdam`). Tested equal to
+            the loss module's forward, backward, ``clip_grad_norm_`` and
+            ``Adam.step``; about 3x cheaper per gradient step on CPU.
     """
 
     def __init__(
@@ -75,9 +82,11 @@ class PPOUpdater:
         self.minibatch_size = minibatch_size
         self.target_kl = target_kl
         self.max_grad_norm = max_grad_norm
-        self.fused = bool(fused) and self.can_fuse(loss, policy_head)
-        step = self._fused_loss_and_backward if self.fused else self._loss_and_backward
-        self._loss_and_backward = torch.compile(step) if compile else step
+        packed = self._make_packed() if fused and not compile and self.can_fuse(loss, policy_head) else None
+        self.fused = packed is not None
+        self._packed, self._adam = packed if packed is not None else (None, None)
+        if compile:
+            self._loss_and_backward = torch.compile(self._loss_and_backward)
 
     def _kl(self, flat: TensorDictBase) -> torch.Tensor:
         with torch.no_grad():
@@ -86,48 +95,94 @@ class PPOUpdater:
 
     @staticmethod
     def can_fuse(loss: nn.Module, policy_head: nn.Module) -> bool:
-        """Whether :meth:`fused_losses` computes exactly what ``loss`` does."""
+        """Whether the packed step (:meth:`_packed_step`) computes exactly what ``loss`` does."""
         from ..objectives import ClipPPOLagLoss
         from .models import GaussianHead
 
+        obs_keys = [list(m.in_keys) for m in (policy_head, getattr(loss, "critic_network", None),
+                                               getattr(loss, "cost_critic_network", None)) if m is not None]
         return (
             type(loss) is ClipPPOLagLoss
             and isinstance(getattr(policy_head, "module", None), GaussianHead)
+            and len(obs_keys) == 3 and len(obs_keys[0]) == 1 and obs_keys[1] == obs_keys[2] == obs_keys[0]
             and not loss.entropy_bonus
             and not loss.clip_value
             and not loss.functional
             and not loss.normalize_advantage
             and loss.cost_advantage_normalization == "none"
             and loss.reduction == "mean"
+            and loss.loss_critic_type == "l2"
             and getattr(loss, "_asymmetric_clip", False) is False
         )
 
-    def fused_losses(self, minibatch: TensorDictBase) -> dict[str, torch.Tensor]:
-        """The ``loss_*`` terms of the loss module on ``minibatch``, computed on plain tensors."""
-        loss, keys = self.loss, self.loss.tensor_keys
-        obs = minibatch.get(self.policy_head.in_keys[0])
-        loc, scale = self.policy_head.module(obs)
-        log_weight = (gaussian_log_prob(minibatch.get(keys.action), loc, scale)
-                      - minibatch.get(keys.sample_log_prob)).unsqueeze(-1)
-        clipped_log_weight = log_weight.clamp(*loss._clip_bounds)
-        ratio, clipped_ratio = log_weight.exp(), clipped_log_weight.exp()
-        self._clip_fraction = (clipped_log_weight != log_weight).float().mean().detach()
-        gain, _ = loss._policy_gain(ratio, clipped_ratio, minibatch.get(keys.advantage),
-                                    minibatch.get(keys.cost_advantage))
-        value = loss.critic_network.module(minibatch.get(loss.critic_network.in_keys[0]))
-        cost_value = loss.cost_critic_network.module(minibatch.get(loss.cost_critic_network.in_keys[0]))
-        return {
-            "loss_objective": -gain.mean(),
-            "loss_critic": loss.critic_coeff * distance_loss(
-                minibatch.get(keys.value_target), value, loss_function=loss.loss_critic_type).mean(),
-            "loss_cost_critic": loss.cost_critic_coeff * distance_loss(
-                minibatch.get(keys.cost_value_target), cost_value, loss_function=loss.loss_critic_type).mean(),
-        }
+    def _make_packed(self) -> tuple[PackedMLPs, PackedAdam] | None:
+        """Pack the actor's mean MLP (with its log std) and both critics, if the networks and optimiser allow it."""
+        head = self.policy_head.module
+        nets = [head.mean, self.loss.critic_network.module, self.loss.cost_critic_network.module]
+        try:
+            packed = PackedMLPs(nets, extras=[[head.log_std], [], []])
+        except TypeError:
+            return None
+        if PackedAdam.unsupported(self.optimizer, packed) is not None:
+            return None
+        clip = {frozenset(map(id, g)) for g in self.clip_groups}
+        if clip != {frozenset(map(id, packed.parameters(k))) for k in range(packed.members)}:
+            return None  # the packed step clips per network: only when the clip groups are the networks
+        return packed, PackedAdam(self.optimizer, packed, self.max_grad_norm)
 
-    def _fused_loss_and_backward(self, minibatch: TensorDictBase) -> TensorDictBase:
-        out = self.fused_losses(minibatch)
-        sum(out.values()).backward()
-        return TensorDict({**{k: v.detach() for k, v in out.items()}, "clip_fraction": self._clip_fraction})
+    def _pack_epoch(self, flat: TensorDictBase) -> torch.Tensor:
+        """The columns the packed step reads, side by side in one ``[N, F]`` tensor (one gather per minibatch)."""
+        keys = self.loss.tensor_keys
+        names = [self.policy_head.in_keys[0], keys.action, keys.sample_log_prob, keys.advantage,
+                 keys.cost_advantage, keys.value_target, keys.cost_value_target]
+        columns = [flat.get(k).reshape(flat.numel(), -1) for k in names]
+        self._columns, start = [], 0
+        for c in columns:
+            self._columns.append(slice(start, start + c.shape[-1]))
+            start += c.shape[-1]
+        return torch.cat(columns, -1)
+
+    def _packed_step(self, minibatch: torch.Tensor) -> torch.Tensor:
+        """One gradient step on the packed networks; returns ``[loss_objective, loss_critic, loss_cost_critic,
+        clip_fraction]``.
+
+        Forward: the three networks as one batched MLP. The policy term is the
+        loss module's own ``_policy_gain``, its gradient the module's
+        ``_policy_gain_grad``; the critic terms are the l2 loss. The backward pass
+        (Gaussian log-density, then the networks) is written out: no autograd graph.
+        """
+        loss, packed = self.loss, self._packed
+        obs, action, log_prob_old, adv, cost_adv, value_target, cost_value_target = (
+            minibatch[:, c] for c in self._columns)
+        out, cache = packed.forward(obs)
+        act_dim, num_costs = packed.out_features[0], packed.out_features[2]
+        loc = out[0, :, :act_dim]
+        log_std = packed.extra(0)
+        inv_scale = (-log_std).exp()
+        z = (action - loc) * inv_scale
+        log_prob = (-0.5 * z * z - log_std).sum(-1, keepdim=True) - act_dim * _LOG_SQRT_2PI
+        log_weight = log_prob - log_prob_old
+        clipped = log_weight.clamp(*loss._clip_bounds)
+        ratio, clipped_ratio = log_weight.exp(), clipped.exp()
+        value_error = out[1, :, :1] - value_target
+        cost_value_error = out[2, :, :num_costs] - cost_value_target
+        terms = torch.stack([
+            -loss._policy_gain(ratio, clipped_ratio, adv, cost_adv)[0].mean(),
+            loss.critic_coeff * value_error.square().mean(),
+            loss.cost_critic_coeff * cost_value_error.square().mean(),
+            (clipped != log_weight).float().mean(),  # the clip fraction
+        ])
+        # the chain rule, written out: loss terms -> log-density -> (loc, log std) and the values
+        d_log_prob = loss._policy_gain_grad(ratio, clipped_ratio, adv, cost_adv).mul_(-1.0 / len(obs))
+        grad_out = torch.zeros_like(out)
+        grad_out[0, :, :act_dim] = d_log_prob * z * inv_scale  # d log N(a; loc, s) / d loc = z / s
+        torch.mul(value_error, 2 * loss.critic_coeff / value_error.numel(), out=grad_out[1, :, :1])
+        torch.mul(cost_value_error, 2 * loss.cost_critic_coeff / cost_value_error.numel(),
+                  out=grad_out[2, :, :num_costs])
+        packed.backward(grad_out, cache)
+        packed.extra_grad(0).copy_((d_log_prob * (z * z - 1)).sum(0))  # d / d log s = z^2 - 1
+        self._adam.step()
+        return terms
 
     def _loss_and_backward(self, minibatch: TensorDictBase) -> TensorDictBase:
         out = self.loss(minibatch)
@@ -155,18 +210,27 @@ class PPOUpdater:
         steps = 0
         iters = 0
         kl = torch.zeros(())
+        if self.fused:
+            self._adam.sync()
+            packed_data = self._pack_epoch(flat)
+            totals = torch.zeros(4)
         for _ in range(self.update_iters):
             perm = torch.randperm(n)
             for idx in perm.split(self.minibatch_size):
-                out = self._step(flat[idx])
-                for k, v in out.items():
-                    if v.numel() == 1:
-                        sums[k] = sums.get(k, 0.0) + float(v)
+                if self.fused:
+                    totals += self._packed_step(packed_data.index_select(0, idx))
+                else:
+                    out = self._step(flat[idx])
+                    for k, v in out.items():
+                        if v.numel() == 1:
+                            sums[k] = sums.get(k, 0.0) + float(v)
                 steps += 1
             iters += 1
             kl = self._kl(flat)
             if self.target_kl is not None and kl > self.target_kl:
                 break
+        if self.fused:
+            sums = dict(zip(("loss_objective", "loss_critic", "loss_cost_critic", "clip_fraction"), totals.tolist()))
         metrics = {k: v / steps for k, v in sums.items()}
         metrics.update(kl=float(kl), update_iters_done=iters, gradient_steps=steps)
         return metrics

@@ -1,0 +1,215 @@
+"""The packed PPO update: PackedMLPs, PackedAdam and the updater's packed step, against autograd and torch.optim."""
+
+import copy
+
+import pytest
+import torch
+from torch import nn
+from torchrl.modules import MLP
+
+from toy_tasks import register_toy_task
+from torchrl_safe.recipes import OnPolicyRun, TrainConfig
+from torchrl_safe.recipes.packed_adam import PackedAdam
+from torchrl_safe.recipes.packed_mlp import PackedMLPs
+
+TOY = register_toy_task()
+
+
+def nets(activation=nn.Tanh, outs=(3, 1, 2), seed=0):
+    torch.manual_seed(seed)
+    return [MLP(in_features=5, out_features=o, num_cells=[7, 6], activation_class=activation) for o in outs]
+
+
+@pytest.mark.parametrize("activation", [nn.Tanh, nn.ReLU])
+def test_packed_forward_and_backward_equal_the_modules_and_autograd(activation):
+    mlps = nets(activation)
+    extra = nn.Parameter(torch.randn(3))
+    reference = copy.deepcopy(mlps)
+    packed = PackedMLPs(mlps, extras=[[extra], [], []])
+    x = torch.randn(11, 5)
+    out, cache = packed.forward(x)
+    assert out.shape == (3, 11, 3)
+    grad_out = torch.randn_like(out)
+    for k, o in enumerate(packed.out_features):
+        grad_out[k, :, o:] = 0  # the padding carries no gradient
+    total = 0
+    for k, (net, o) in enumerate(zip(reference, packed.out_features)):
+        y = net(x)
+        torch.testing.assert_close(out[k, :, :o], y)
+        total = total + (y * grad_out[k, :, :o]).sum()
+    total.backward()
+    packed.backward(grad_out, cache)
+    expected = [p.grad for net in reference for p in net.parameters()]
+    got = [view for p, view in packed.views(packed.grad) if p is not extra]
+    assert len(got) == len(expected)
+    for a, b in zip(got, expected):
+        torch.testing.assert_close(a, b)
+    assert float(packed.grad.abs().sum()) == pytest.approx(sum(float(g.abs().sum()) for g in expected), rel=1e-5)
+    assert torch.equal(packed.extra(0), extra.detach()) and float(packed.extra_grad(0).abs().sum()) == 0
+
+
+def test_parameters_are_views_of_the_packed_row_and_rebind():
+    mlps = nets()
+    packed = PackedMLPs(mlps)
+    with torch.no_grad():
+        packed.data.add_(1.0)  # an optimiser step on the buffer is seen by the modules
+    before = mlps[1][0].weight.detach().clone()
+    assert torch.equal(mlps[1][0].weight.detach(), packed.weights[0][1])
+    mlps[1][0].weight.data = torch.zeros(7, 5)  # someone replaced a parameter's storage
+    assert not packed.bound()
+    packed.bind()
+    assert packed.bound() and float(packed.weights[0][1].abs().sum()) == 0
+    assert not torch.equal(before, packed.weights[0][1])
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [(lambda: [nn.Linear(5, 2)], "nn.Sequential"),
+     (lambda: [MLP(in_features=5, out_features=2, num_cells=[7]), MLP(in_features=5, out_features=2, num_cells=[8])],
+      "hidden widths"),
+     (lambda: [nn.Sequential(nn.Linear(5, 3), nn.Tanh())], "end with a linear"),
+     (lambda: [nn.Sequential(nn.Linear(5, 3), nn.Dropout(), nn.Linear(3, 1))], "activation"),
+     (lambda: [nn.Sequential(nn.Linear(5, 3, bias=False))], "bias")],
+)
+def test_what_cannot_be_packed_is_refused(bad, match):
+    with pytest.raises(TypeError, match=match):
+        PackedMLPs(bad())
+
+
+def _grads(mlps, scale, seed):
+    g = torch.Generator().manual_seed(seed)
+    return [[scale * torch.randn(p.shape, generator=g) for p in net.parameters()] for net in mlps]
+
+
+@pytest.mark.parametrize("fused_kernel", [True, False])
+def test_packed_adam_equals_clip_grad_norm_and_torch_adam(fused_kernel):
+    mlps = nets()
+    reference = copy.deepcopy(mlps)
+    ref_opt = torch.optim.Adam([{"params": reference[0].parameters(), "lr": 1e-2},
+                                {"params": [*reference[1].parameters(), *reference[2].parameters()], "lr": 3e-3}])
+    packed = PackedMLPs(mlps)
+    opt = torch.optim.Adam([{"params": mlps[0].parameters(), "lr": 1e-2},
+                            {"params": [*mlps[1].parameters(), *mlps[2].parameters()], "lr": 3e-3}])
+    adam = PackedAdam(opt, packed, max_grad_norm=1.0)
+    adam.fused_kernel = fused_kernel
+    for step in range(6):
+        grads = _grads(mlps, 0.05 if step % 2 else 2.0, step)  # every other step is clipped
+        for net, gs in zip(reference, grads):
+            for p, g in zip(net.parameters(), gs):
+                p.grad = g.clone()
+            torch.nn.utils.clip_grad_norm_(list(net.parameters()), 1.0)
+        ref_opt.step()
+        views = dict((id(p), v) for p, v in packed.views(packed.grad))
+        for k, gs in enumerate(grads):
+            for p, g in zip(packed.parameters(k), gs):
+                views[id(p)].copy_(g)
+        adam.step()
+    for a, b in zip([p for n in mlps for p in n.parameters()], [p for n in reference for p in n.parameters()]):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+    ours, theirs = opt.state_dict(), ref_opt.state_dict()
+    for idx, st in theirs["state"].items():
+        assert float(ours["state"][idx]["step"]) == float(st["step"]) == 6
+        torch.testing.assert_close(ours["state"][idx]["exp_avg"], st["exp_avg"], rtol=1e-5, atol=1e-8)
+        torch.testing.assert_close(ours["state"][idx]["exp_avg_sq"], st["exp_avg_sq"], rtol=1e-5, atol=1e-10)
+
+
+def test_packed_adam_takes_over_a_loaded_state_and_new_learning_rates(tmp_path):
+    mlps = nets()
+    packed = PackedMLPs(mlps)
+    opt = torch.optim.Adam([p for k in range(3) for p in packed.parameters(k)], lr=1e-3)
+    adam = PackedAdam(opt, packed, max_grad_norm=None)
+    for _, view in packed.views(packed.grad):
+        view.normal_()
+    adam.step()
+    adam.step()
+    torch.save(opt.state_dict(), tmp_path / "opt.pt")
+    moments = adam.exp_avg.clone()
+    # a fresh optimiser over the same networks, resumed from the file
+    opt2 = torch.optim.Adam([p for k in range(3) for p in packed.parameters(k)], lr=1e-3)
+    adam2 = PackedAdam(opt2, packed, max_grad_norm=None)
+    assert adam2.steps == 0 and float(adam2.exp_avg.abs().sum()) == 0
+    opt2.load_state_dict(torch.load(tmp_path / "opt.pt"))
+    opt2.param_groups[0]["lr"] = 0.5  # a scheduler acted
+    adam2.sync()
+    assert adam2.steps == 2 and torch.equal(adam2.exp_avg, moments)
+    assert opt2.state[packed.parameters(0)[0]]["exp_avg"].data_ptr() == adam2.exp_avg.data_ptr()
+    before = packed.data.clone()
+    packed.grad.normal_()
+    adam2.step()
+    assert float((packed.data - before).abs().max()) > 0.1  # the new learning rate is used
+    assert int(opt2.state_dict()["state"][0]["step"]) == 3
+
+
+def test_packed_adam_refuses_what_it_cannot_reproduce():
+    mlps = nets()
+    packed = PackedMLPs(mlps)
+    params = [p for k in range(3) for p in packed.parameters(k)]
+    with pytest.raises(ValueError, match="weight_decay"):
+        PackedAdam(torch.optim.Adam(params, weight_decay=0.1), packed, None)
+    with pytest.raises(ValueError, match="SGD"):
+        PackedAdam(torch.optim.SGD(params, lr=0.1), packed, None)
+    with pytest.raises(ValueError, match="exactly the packed"):
+        PackedAdam(torch.optim.Adam(params[:-1]), packed, None)
+    with pytest.raises(ValueError, match="several param groups"):
+        PackedAdam(torch.optim.Adam([{"params": params[:1]}, {"params": params[1:], "lr": 0.1}]), packed, None)
+
+
+def tiny(**kw):
+    base = dict(algo="ppo_lag", env=TOY, total_steps=400, steps_per_epoch=200, num_envs=2, update_iters=3,
+                minibatch_size=32, hidden_sizes=(8, 8), cost_limit=2.0, checkpoint_every=1, seed=3)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.mark.parametrize("surrogate, normalization", [("mixed", "sum"), ("pessimistic", "sum"), ("mixed", "none"),
+                                                      ("pessimistic", "diff")])
+def test_packed_update_equals_the_loss_module_update(tmp_path, surrogate, normalization):
+    """A whole epoch's update (several passes, clipped and unclipped ratios, both advantage signs)."""
+    cfgs = [tiny(cost_surrogate=surrogate, penalty_normalization=normalization, fused_update=f) for f in (True, False)]
+    runs = [OnPolicyRun(cfg, tmp_path / str(cfg.fused_update), progress=False) for cfg in cfgs]
+    assert runs[0].updater.fused and not runs[1].updater.fused
+    with torch.no_grad():
+        batch = runs[0].env.rollout(60, runs[0].rollout_policy)
+        for p in runs[0].actor.parameters():  # move the policy: ratios differ from 1, some are clipped
+            p.add_(0.3 * torch.randn_like(p))
+    runs[1].loss.load_state_dict(runs[0].loss.state_dict())
+    runs[0].loss.compute_advantage(batch)
+    g = torch.Generator().manual_seed(0)
+    batch.set("advantage", torch.randn(batch["advantage"].shape, generator=g))
+    batch.set("cost_advantage", torch.randn(batch["cost_advantage"].shape, generator=g))
+    metrics = []
+    for run in runs:
+        run.loss.set_multiplier(torch.tensor([0.7]))
+        run.updater.target_kl = None
+        torch.manual_seed(11)  # the same minibatch permutations
+        metrics.append(run.updater.update(batch.clone()))
+    for a, b in zip(runs[0].loss.parameters(), runs[1].loss.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    for key in ("loss_objective", "loss_critic", "loss_cost_critic", "clip_fraction", "kl", "gradient_steps"):
+        assert metrics[0][key] == pytest.approx(metrics[1][key], rel=1e-4, abs=1e-7), key
+    assert 0 < metrics[0]["clip_fraction"] < 1
+
+
+def test_packed_update_is_used_only_where_it_is_the_same_math(tmp_path):
+    assert OnPolicyRun(tiny(), tmp_path / "default", progress=False).updater.fused
+    for name, kw in [("ent", dict(entropy_coef=0.01)), ("ip3o", dict(algo="ip3o")), ("off", dict(fused_update=False)),
+                     ("compiled", dict(compile=True))]:
+        assert not OnPolicyRun(tiny(**kw), tmp_path / name, progress=False).updater.fused, name
+
+
+def test_resume_continues_the_packed_optimiser_exactly(tmp_path):
+    first = OnPolicyRun(tiny(total_steps=400), tmp_path / "run", progress=False)
+    first.train()  # two epochs, checkpointed
+    resumed = OnPolicyRun(first.cfg, tmp_path / "run", resume=True, progress=False)
+    with torch.no_grad():
+        batch = first.env.rollout(50, first.rollout_policy)
+    first.loss.compute_advantage(batch)
+    for run in (first, resumed):  # the same next update from the live run and from the checkpoint
+        torch.manual_seed(5)
+        run.updater.update(batch.clone())
+    assert resumed.updater._adam.steps == first.updater._adam.steps > 12
+    for a, b in zip(first.loss.parameters(), resumed.loss.parameters(), strict=True):
+        assert torch.equal(a, b)
+    ours, theirs = resumed.optimizer.state_dict()["state"], first.optimizer.state_dict()["state"]
+    for idx in theirs:
+        assert torch.equal(ours[idx]["exp_avg_sq"], theirs[idx]["exp_avg_sq"])
