@@ -497,11 +497,11 @@ class ClipPPOLagLoss(ClipPPOLoss):
             gain = self.combine(reward_gain, cost_gain)
         return gain, cost_surrogate
 
-    def _policy_gain_grad(self, ratio, clipped_ratio, reward_adv, cost_adv):
-        """``d gain / d log_weight`` of :meth:`_policy_gain`, per sample ``[*B, 1]``, without autograd.
+    def _policy_gain_and_grad(self, ratio, clipped_ratio, reward_adv, cost_adv):
+        """:meth:`_policy_gain`'s gain ``[*B, 1]`` and its derivative ``d gain / d log_weight``, without autograd.
 
-        With ``ratio = exp(w)`` and ``clipped_ratio = exp(clamp(w))``, ``d min(r a, c a) / d w`` is ``a r`` where
-        ``r a <= c a`` and 0 elsewhere, and ``d max(r a, c a) / d w`` is ``a r``
+        With ``ratio = exp(w)`` and ``clipped_ratio = exp(clamp(w))``, ``d min(r a, c a) / d w``
+        is ``a r`` where ``r a <= c a`` and 0 elsewhere, and ``d max(r a, c a) / d w`` is ``a r``
         where ``r a >= c a``: the clipped branch carries a gradient only inside
         the clamp, where it equals the unclipped one (autograd splits ties in
         halves, which sum to the same). ``combine`` is linear, so the pessimistic
@@ -511,10 +511,13 @@ class ClipPPOLagLoss(ClipPPOLoss):
         """
         if self.cost_surrogate == "mixed":
             adv = self.mixed_advantage(reward_adv, cost_adv)
-            return adv * ratio * (ratio * adv <= clipped_ratio * adv)
-        reward_grad = reward_adv * ratio * (ratio * reward_adv <= clipped_ratio * reward_adv)
-        cost_grad = cost_adv * ratio * (ratio * cost_adv >= clipped_ratio * cost_adv)
-        return self.combine(reward_grad, cost_grad)
+            unclipped, clipped = ratio * adv, clipped_ratio * adv
+            return torch.minimum(unclipped, clipped), (unclipped <= clipped) * ratio * adv
+        r_unclipped, r_clipped = ratio * reward_adv, clipped_ratio * reward_adv
+        c_unclipped, c_clipped = ratio * cost_adv, clipped_ratio * cost_adv
+        gain = self.combine(torch.minimum(r_unclipped, r_clipped), torch.maximum(c_unclipped, c_clipped))
+        grad = self.combine((r_unclipped <= r_clipped) * r_unclipped, (c_unclipped >= c_clipped) * c_unclipped)
+        return gain, grad
 
     def loss_cost_critic(self, tensordict: TensorDictBase):
         """The cost critic loss times ``cost_critic_coeff``, its value-clip fraction and explained variance."""

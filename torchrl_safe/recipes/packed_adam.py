@@ -114,12 +114,14 @@ class PackedAdam:
         groups = self.optimizer.param_groups
         lrs = [float(groups[g]["lr"]) for g in self._group_of_member()]
         # runs of consecutive members with the same learning rate: one fused kernel call each
-        self._runs = []
+        runs: list[tuple[slice, float]] = []
         for k, lr in enumerate(lrs):
-            if self._runs and self._runs[-1][1] == lr:
-                self._runs[-1] = (slice(self._runs[-1][0].start, k + 1), lr)
+            if runs and runs[-1][1] == lr:
+                runs[-1] = (slice(runs[-1][0].start, k + 1), lr)
             else:
-                self._runs.append((slice(k, k + 1), lr))
+                runs.append((slice(k, k + 1), lr))
+        buffers = (self.packed.data, self.packed.grad, self.exp_avg, self.exp_avg_sq)
+        self._runs = [(tuple(b[rows] for b in buffers), lr) for rows, lr in runs]
         state = self.optimizer.state
         slots = list(zip(self.packed.views(self.exp_avg), self.packed.views(self.exp_avg_sq)))
         present = [bool(state.get(p)) for (p, _), _ in slots]
@@ -137,6 +139,7 @@ class PackedAdam:
             self.steps = int(steps.pop())
         # every parameter's "step" is an entry of one tensor: one increment per step for all
         self._step_counts = torch.full((len(slots),), float(self.steps))
+        self._step_count = self._step_counts[:1]
         for i, ((p, m), (_, v)) in enumerate(slots):
             st = state[p]
             if st:
@@ -151,7 +154,8 @@ class PackedAdam:
         """Clip each member's gradient norm in place; returns the norms before clipping ``[K, 1]``."""
         grad = self.packed.grad
         norms = torch.linalg.vector_norm(grad, dim=1, keepdim=True)
-        if self.max_grad_norm is not None:
+        # clip_grad_norm_ multiplies by min(max / (norm + 1e-6), 1): skip the product by exactly 1
+        if self.max_grad_norm is not None and float(norms.max()) >= self.max_grad_norm * (1 - 1e-5):
             grad.mul_((self.max_grad_norm / (norms + 1e-6)).clamp_(max=1.0))
         return norms
 
@@ -159,20 +163,17 @@ class PackedAdam:
     def step(self) -> None:
         """Clip the packed gradient per member, then one Adam step of every packed parameter."""
         self.clip_()
-        grad = self.packed.grad
         self.steps += 1
         self._step_counts.add_(1.0)
-        step = self._step_counts[:1]
-        data, m, v = self.packed.data, self.exp_avg, self.exp_avg_sq
-        for rows, lr in self._runs:
+        step = self._step_count
+        for (data, grad, m, v), lr in self._runs:
             if self.fused_kernel:  # torch's fused CPU Adam: the formulas below in one pass
-                torch._fused_adam_([data[rows]], [grad[rows]], [m[rows]], [v[rows]], [], [step], lr=lr,
-                                   beta1=self.beta1, beta2=self.beta2, weight_decay=0.0, eps=self.eps,
-                                   amsgrad=False, maximize=False)
+                torch._fused_adam_([data], [grad], [m], [v], [], [step], lr=lr, beta1=self.beta1,
+                                   beta2=self.beta2, weight_decay=0.0, eps=self.eps, amsgrad=False, maximize=False)
                 continue
-            m[rows].lerp_(grad[rows], 1 - self.beta1)
-            v[rows].mul_(self.beta2).addcmul_(grad[rows], grad[rows], value=1 - self.beta2)
+            m.lerp_(grad, 1 - self.beta1)
+            v.mul_(self.beta2).addcmul_(grad, grad, value=1 - self.beta2)
             bias_correction1 = 1 - self.beta1 ** self.steps
             bias_correction2_sqrt = math.sqrt(1 - self.beta2 ** self.steps)
-            denom = (v[rows].sqrt() / bias_correction2_sqrt).add_(self.eps)
-            data[rows].addcdiv_(m[rows], denom, value=-lr / bias_correction1)
+            denom = (v.sqrt() / bias_correction2_sqrt).add_(self.eps)
+            data.addcdiv_(m, denom, value=-lr / bias_correction1)

@@ -198,7 +198,8 @@ class PackedMLPs:
         for layer in range(len(self.weights) - 1, -1, -1):
             inp = cache[layer]
             self.weight_grads[layer].copy_(torch.bmm(d.transpose(1, 2), inp))
-            self.bias_grads[layer].copy_(d.sum(1, keepdim=True))
-            if layer:
+            torch.sum(d, 1, keepdim=True, out=self.bias_grads[layer])
+            if layer:  # through the activation, with autograd's own backward kernels
                 d = torch.bmm(d, self.weights[layer])
-                d = d.mul_(1 - inp * inp) if self.activation is nn.Tanh else d.mul_(inp > 0)
+                d = (torch.ops.aten.tanh_backward(d, inp) if self.activation is nn.Tanh
+                     else torch.ops.aten.threshold_backward(d, inp, 0))

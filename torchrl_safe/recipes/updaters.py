@@ -85,6 +85,8 @@ class PPOUpdater:
         packed = self._make_packed() if fused and not compile and self.can_fuse(loss, policy_head) else None
         self.fused = packed is not None
         self._packed, self._adam = packed if packed is not None else (None, None)
+        if packed is not None:
+            self._log_std, self._log_std_grad = self._packed.extra(0), self._packed.extra_grad(0)
         if compile:
             self._loss_and_backward = torch.compile(self._loss_and_backward)
 
@@ -146,9 +148,9 @@ class PPOUpdater:
         """One gradient step on the packed networks; returns ``[loss_objective, loss_critic, loss_cost_critic,
         clip_fraction]``.
 
-        Forward: the three networks as one batched MLP. The policy term is the
-        loss module's own ``_policy_gain``, its gradient the module's
-        ``_policy_gain_grad``; the critic terms are the l2 loss. The backward pass
+        Forward: the three networks as one batched MLP. The policy term and its
+        gradient are the loss module's ``_policy_gain_and_grad``; the critic
+        terms are the l2 loss. The backward pass
         (Gaussian log-density, then the networks) is written out: no autograd graph.
         """
         loss, packed = self.loss, self._packed
@@ -157,30 +159,32 @@ class PPOUpdater:
         out, cache = packed.forward(obs)
         act_dim, num_costs = packed.out_features[0], packed.out_features[2]
         loc = out[0, :, :act_dim]
-        log_std = packed.extra(0)
+        log_std = self._log_std
         inv_scale = (-log_std).exp()
         z = (action - loc) * inv_scale
-        log_prob = (-0.5 * z * z - log_std).sum(-1, keepdim=True) - act_dim * _LOG_SQRT_2PI
+        z2 = z * z
+        log_prob = (-0.5 * z2 - log_std).sum(-1, keepdim=True) - act_dim * _LOG_SQRT_2PI
         log_weight = log_prob - log_prob_old
-        clipped = log_weight.clamp(*loss._clip_bounds)
+        clipped = log_weight.clamp(*self._clip_bounds)
         ratio, clipped_ratio = log_weight.exp(), clipped.exp()
         value_error = out[1, :, :1] - value_target
         cost_value_error = out[2, :, :num_costs] - cost_value_target
+        gain, d_gain = loss._policy_gain_and_grad(ratio, clipped_ratio, adv, cost_adv)
         terms = torch.stack([
-            -loss._policy_gain(ratio, clipped_ratio, adv, cost_adv)[0].mean(),
+            -gain.mean(),
             loss.critic_coeff * value_error.square().mean(),
             loss.cost_critic_coeff * cost_value_error.square().mean(),
             (clipped != log_weight).float().mean(),  # the clip fraction
         ])
         # the chain rule, written out: loss terms -> log-density -> (loc, log std) and the values
-        d_log_prob = loss._policy_gain_grad(ratio, clipped_ratio, adv, cost_adv).mul_(-1.0 / len(obs))
+        d_log_prob = d_gain.mul_(-1.0 / len(obs))
         grad_out = torch.zeros_like(out)
         grad_out[0, :, :act_dim] = d_log_prob * z * inv_scale  # d log N(a; loc, s) / d loc = z / s
         torch.mul(value_error, 2 * loss.critic_coeff / value_error.numel(), out=grad_out[1, :, :1])
         torch.mul(cost_value_error, 2 * loss.cost_critic_coeff / cost_value_error.numel(),
                   out=grad_out[2, :, :num_costs])
         packed.backward(grad_out, cache)
-        packed.extra_grad(0).copy_((d_log_prob * (z * z - 1)).sum(0))  # d / d log s = z^2 - 1
+        torch.sum(d_log_prob * (z2 - 1), 0, out=self._log_std_grad)  # d / d log s = z^2 - 1
         self._adam.step()
         return terms
 
@@ -212,6 +216,7 @@ class PPOUpdater:
         kl = torch.zeros(())
         if self.fused:
             self._adam.sync()
+            self._clip_bounds = tuple(float(b) for b in self.loss._clip_bounds)
             packed_data = self._pack_epoch(flat)
             totals = torch.zeros(4)
         for _ in range(self.update_iters):

@@ -80,27 +80,32 @@ class RunningObservationNorm(Transform):
                 )
             self.loc = torch.zeros(flat.shape[-1], dtype=torch.float64, device=flat.device)
             self.m2 = torch.zeros_like(self.loc)
-        total = self.count + n
         if n == 1:  # Welford's update, the common case of an unbatched env
-            delta = flat[0] - self.loc
-            self.loc.add_(delta / total)
-            self.m2.addcmul_(delta, flat[0] - self.loc)
-        else:  # Chan et al.'s parallel combination
-            mean = flat.mean(0)
-            delta = mean - self.loc
-            self.loc.add_(delta * (n / total))
-            self.m2.add_(((flat - mean) ** 2).sum(0) + delta**2 * (self.count * n / total))
+            x = flat[0]
+            self.count.add_(1.0)
+            delta = x - self.loc
+            self.loc.add_(delta / self.count)
+            self.m2.addcmul_(delta, x - self.loc)
+            return
+        # Chan et al.'s parallel combination
+        total = self.count + n
+        mean = flat.mean(0)
+        delta = mean - self.loc
+        self.loc.add_(delta * (n / total))
+        self.m2.add_(((flat - mean) ** 2).sum(0) + delta**2 * (self.count * n / total))
         self.count.copy_(total)
 
     def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
         if not bool(self.frozen):
             self._update(obs)
+            return self._normalise(obs, seen=True)
         return self._normalise(obs)
 
-    def _normalise(self, obs: torch.Tensor) -> torch.Tensor:
-        if self.count == 0:
+    def _normalise(self, obs: torch.Tensor, seen: bool = False) -> torch.Tensor:
+        if not seen and self.count == 0:
             return obs
-        out = (obs - self.loc.to(obs.dtype)) / self.scale.to(obs.dtype)
+        scale = (self.m2 / self.count.clamp_min(1.0)).sqrt_().add_(self.eps)
+        out = ((obs - self.loc) / scale).to(obs.dtype)
         if self.clip is not None:
             out = out.clamp(-self.clip, self.clip)
         return out
