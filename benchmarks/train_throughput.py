@@ -9,6 +9,12 @@ env steps/s end to end, rollout 7.4 s and update 34 s per 10k-step epoch), as
 ratios. OmniSafe cannot be installed next to this stack (it pins gymnasium
 0.28.1 / MuJoCo 2.3.3), so its figures are the recorded anchors, not a rerun.
 
+Then, in the same process, where the time goes: one env step at each layer of
+the stack (bare gymnasium, our base env, the transformed env the collector
+steps, the rollout policy), and one gradient step of the packed update beside
+the loss module's TensorDict path (forward, backward, clip_grad_norm_ and
+torch.optim.Adam), on the last epoch's data.
+
     python benchmarks/train_throughput.py [--epochs 3] [--steps-per-epoch 10000]
 """
 
@@ -17,10 +23,13 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+import warnings
 
+import gymnasium as gym
 import torch
 
 from torchrl_safe.recipes import OnPolicyRun, TrainConfig
+from torchrl_safe.recipes.updaters import PPOUpdater
 
 OMNISAFE = {"end_to_end": 255.0, "rollout_s": 7.4, "update_s": 34.0, "steps_per_epoch": 10_000}
 
@@ -67,6 +76,58 @@ def main() -> None:
           f"{OMNISAFE['update_s'] / upd:>8.2f}")
     print(f"{'ms per gradient step':28}{1000 * update / max(grad_steps, 1):>14.2f}")
     print(f"(wall {wall:.1f} s; rollout {rollout:.1f} s, update {update:.1f} s, other {wall - rollout - update:.1f} s)")
+    breakdown(run, ours_rollout)
+
+
+def _per_call_us(fn, n: int) -> float:
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def breakdown(run: OnPolicyRun, rollout_steps_per_s: float, n: int = 2000) -> None:
+    """Where an env step and a gradient step go, measured in this process."""
+    env, policy = run.env, run.rollout_policy
+    with warnings.catch_warnings():  # v4 is the version the Safety-Gymnasium tasks wrap
+        warnings.simplefilter("ignore")
+        bare = gym.make("HalfCheetah-v4")
+    bare.reset(seed=0)
+    action = bare.action_space.sample()
+    base_td = env.base_env.reset()
+    base_td["action"] = torch.zeros(env.action_spec.shape)
+    td = policy(env.reset())
+    with torch.no_grad():
+        rows = [
+            ("bare gymnasium HalfCheetah-v4 step", _per_call_us(lambda: bare.step(action), n)),
+            ("our base env (EnvBase.step_and_maybe_reset)",
+             _per_call_us(lambda: env.base_env.step_and_maybe_reset(base_td.clone(False)), n)),
+            ("the transformed env the collector steps", _per_call_us(lambda: env.step_and_maybe_reset(td.clone(False)), n)),
+            ("the rollout policy", _per_call_us(lambda: policy(td), n)),
+        ]
+    rows.append(("one collected step, end to end (this run)", 1e6 / rollout_steps_per_s))
+    print("\nper env step (us)")
+    for name, us in rows:
+        print(f"  {name:48}{us:>8.0f}")
+    # the packed gradient step beside the loss module's path, on the last epoch's data
+    cfg, batch = run.cfg, run.batch
+    steps = {}
+    for fused in (True, False):
+        updater = PPOUpdater(
+            run.loss, run.policy_head, run.optimizer,
+            clip_groups=[list(run.actor.parameters()), list(run.critic.parameters()),
+                         list(run.cost_critic.parameters())],
+            update_iters=1, minibatch_size=cfg.minibatch_size, target_kl=None, max_grad_norm=cfg.max_grad_norm,
+            fused=fused,
+        )
+        assert updater.fused == fused
+        t0 = time.perf_counter()
+        metrics = updater.update(batch)
+        steps[fused] = (time.perf_counter() - t0) / metrics["gradient_steps"] * 1e3
+    print("per gradient step (ms, one pass over the last epoch)")
+    print(f"  {'packed step (the default)':48}{steps[True]:>8.2f}")
+    print(f"  {'loss module step (fused_update=False)':48}{steps[False]:>8.2f}   ratio {steps[False] / steps[True]:.2f}")
 
 
 if __name__ == "__main__":

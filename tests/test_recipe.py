@@ -165,3 +165,16 @@ def test_gaussian_kl_matches_torch():
     s0, s1 = torch.rand(7, 3, generator=g) + 0.1, torch.rand(7, 3, generator=g) + 0.1
     expected = kl_divergence(Independent(Normal(loc0, s0), 1), Independent(Normal(loc1, s1), 1))
     torch.testing.assert_close(gaussian_kl(loc0, s0, loc1, s1), expected)
+
+
+def test_a_used_run_directory_is_refused_unless_overwritten(tmp_path, capsys):
+    OnPolicyRun(tiny(total_steps=200), tmp_path / "run", progress=False).train()
+    with pytest.raises(FileExistsError, match="already holds a run.*--resume.*--overwrite"):
+        OnPolicyRun(tiny(total_steps=200), tmp_path / "run", progress=False)
+    args = ["train", "--env", TOY, "--total-steps", "200", "--steps-per-epoch", "200", "--num-envs", "2",
+            "--minibatch-size", "50", "--update-iters", "1", "--out", str(tmp_path / "run"), "--no-progress", "--no-plot"]
+    assert main(args) == 2 and "already holds a run" in capsys.readouterr().err
+    assert main(args + ["--overwrite", "--resume"]) == 2
+    assert main(args + ["--overwrite"]) == 0
+    rows = (tmp_path / "run" / "train" / "scalars" / "env_steps.csv").read_text().splitlines()
+    assert len(rows) == 1, "the old run's logs are gone, not appended to"

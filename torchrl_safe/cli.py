@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(_COMMANDS[args.command][1](args) or 0)
-    except ValueError as err:  # bad input (e.g. an unknown task id): a message, not a traceback
+    except (ValueError, FileExistsError) as err:  # bad input (an unknown task id, a used --out): a message
         print(f"torchrl-safe {args.command}: error: {err}", file=sys.stderr)
         return 2
 

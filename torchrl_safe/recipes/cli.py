@@ -56,8 +56,10 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any TrainConfig field (JSON value), e.g. --set pid_kp=0.2")
     p.add_argument("--compile", action="store_true", default=None,
-                   help="torch.compile the loss module's gradient step instead of the packed step (for losses the packed step does not cover)")
+                   help="torch.compile the loss module's gradient step instead of taking the packed step")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start afresh in an --out that holds a run (its config, logs and checkpoints are deleted)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plot", action="store_true", help="do not write curves.png at the end")
 
@@ -94,7 +96,9 @@ def _run_train(args) -> int:
         cfg = TrainConfig.load(cfg_path)
     else:
         cfg = config_from_args(args)
-    run = OnPolicyRun(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+    if args.resume and args.overwrite:
+        raise ValueError("--resume and --overwrite exclude each other.")
+    run = OnPolicyRun(cfg, args.out, resume=args.resume, progress=not args.no_progress, overwrite=args.overwrite)
     start = run.epoch
     history = run.train()
     for m in history[start:]:

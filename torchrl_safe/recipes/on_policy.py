@@ -88,6 +88,22 @@ def normalize_advantages(batch: TensorDictBase, loss: ClipPPOLagLoss) -> None:
     batch.set(keys.cost_advantage, cost_adv - cost_adv.mean(dims, keepdim=True))
 
 
+def _claim_run_dir(run_dir: Path, overwrite: bool) -> None:
+    """Refuse (or, with ``overwrite``, clear) a directory that already holds a run."""
+    import shutil
+
+    held = [p for p in (run_dir / "config.json", run_dir / CHECKPOINT.parent, run_dir / LOG_NAME) if p.exists()]
+    if not held:
+        return
+    if not overwrite:
+        raise FileExistsError(
+            f"{run_dir} already holds a run ({', '.join(p.name for p in held)}): resume it (resume=True, "
+            "--resume), start it afresh (overwrite=True, --overwrite), or choose another directory."
+        )
+    for path in held:
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
+
+
 def _make_controller(cfg: TrainConfig, num_costs: int):
     limit = [cfg.cost_limit] * num_costs
     if cfg.controller == "lagrange":
@@ -113,11 +129,17 @@ class OnPolicyRun:
             CSV logger) and ``checkpoints/last.pt`` go.
         resume: continue from ``run_dir/checkpoints/last.pt``.
         progress: show a progress bar.
+        overwrite: start a new run in a ``run_dir`` that holds one, deleting its
+            config, logs and checkpoints. Without it (and without ``resume``) such
+            a ``run_dir`` is refused: the new logs would be appended to the old ones.
     """
 
-    def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: bool = False, progress: bool = True):
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: bool = False, progress: bool = True,
+                 overwrite: bool = False):
         self.cfg = cfg
         self.run_dir = Path(run_dir)
+        if not resume:
+            _claim_run_dir(self.run_dir, overwrite)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.progress = progress
         torch.set_num_threads(cfg.threads)
