@@ -213,3 +213,42 @@ def test_resume_continues_the_packed_optimiser_exactly(tmp_path):
     ours, theirs = resumed.optimizer.state_dict()["state"], first.optimizer.state_dict()["state"]
     for idx in theirs:
         assert torch.equal(ours[idx]["exp_avg_sq"], theirs[idx]["exp_avg_sq"])
+
+
+def test_packed_update_with_several_constraints_and_learning_rates():
+    from tensordict import TensorDict
+
+    from torchrl_safe.objectives import ClipPPOLagLoss
+    from torchrl_safe.recipes.algorithms import recipe_loss_kwargs
+    from torchrl_safe.recipes.models import make_actor, make_critic
+    from torchrl_safe.recipes.updaters import PPOUpdater
+
+    def build(fused):
+        torch.manual_seed(0)
+        actor = make_actor(4, 2, (8, 8))
+        critic, cost_critic = make_critic(4, (8, 8)), make_critic(4, (8, 8), out_key="cost_value", num_outputs=2)
+        loss = ClipPPOLagLoss(actor, critic, cost_critic, num_constraints=2, **recipe_loss_kwargs(TrainConfig()))
+        loss.set_multiplier(torch.tensor([0.5, 2.0]))
+        opt = torch.optim.Adam([{"params": actor.parameters(), "lr": 3e-3},
+                                {"params": [*critic.parameters(), *cost_critic.parameters()], "lr": 1e-3}])
+        groups = [list(actor.parameters()), list(critic.parameters()), list(cost_critic.parameters())]
+        return loss, PPOUpdater(loss, actor.module[0], opt, groups, update_iters=3, minibatch_size=16,
+                                target_kl=None, max_grad_norm=0.5, fused=fused)
+
+    (loss_a, packed), (loss_b, reference) = build(True), build(False)
+    assert packed.fused and not reference.fused
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        batch = loss_a.actor_network(TensorDict({"observation": torch.randn(50, 4, generator=g)}, [50]))
+        batch.update({"advantage": torch.randn(50, 1, generator=g), "cost_advantage": torch.randn(50, 2, generator=g),
+                      "value_target": torch.randn(50, 1, generator=g),
+                      "cost_value_target": torch.randn(50, 2, generator=g)})
+    for loss, updater in ((loss_a, packed), (loss_b, reference)):
+        with torch.no_grad():  # the same moved policy: clipped and unclipped ratios
+            for p in loss.actor_network.parameters():
+                p.add_(0.3 * torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
+        torch.manual_seed(2)
+        metrics = updater.update(batch.clone())
+    for a, b in zip(loss_a.parameters(), loss_b.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    assert metrics["gradient_steps"] == 12

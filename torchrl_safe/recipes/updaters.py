@@ -14,8 +14,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-
+from tensordict import TensorDictBase
 from torch import nn
 
 from .models import _LOG_SQRT_2PI, gaussian_kl
@@ -23,6 +22,7 @@ from .packed_adam import PackedAdam
 from .packed_mlp import PackedMLPs
 
 __all__ = ["PPOUpdater"]
+
 
 class PPOUpdater:
     """Minibatch passes of a PPO-family loss, with KL early stop and per-network gradient clipping.
@@ -108,6 +108,7 @@ class PPOUpdater:
             and isinstance(getattr(policy_head, "module", None), GaussianHead)
             and len(obs_keys) == 3 and len(obs_keys[0]) == 1 and obs_keys[1] == obs_keys[2] == obs_keys[0]
             and not loss.entropy_bonus
+            and loss.critic_coeff is not None
             and not loss.clip_value
             and not loss.functional
             and not loss.normalize_advantage
@@ -132,8 +133,15 @@ class PPOUpdater:
             return None  # the packed step clips per network: only when the clip groups are the networks
         return packed, PackedAdam(self.optimizer, packed, self.max_grad_norm)
 
-    def _pack_epoch(self, flat: TensorDictBase) -> torch.Tensor:
-        """The columns the packed step reads, side by side in one ``[N, F]`` tensor (one gather per minibatch)."""
+    def _begin_packed_epoch(self, flat: TensorDictBase) -> torch.Tensor:
+        """Take over the optimiser's state, read the loss's constants, and pack the columns the step reads.
+
+        Returns the epoch's columns side by side in one ``[N, F]`` tensor: one
+        gather per minibatch.
+        """
+        self._adam.sync()
+        self._clip_bounds = tuple(float(b) for b in self.loss._clip_bounds)
+        self._critic_coeffs = (float(self.loss.critic_coeff), float(self.loss.cost_critic_coeff))
         keys = self.loss.tensor_keys
         names = [self.policy_head.in_keys[0], keys.action, keys.sample_log_prob, keys.advantage,
                  keys.cost_advantage, keys.value_target, keys.cost_value_target]
@@ -170,19 +178,19 @@ class PPOUpdater:
         value_error = out[1, :, :1] - value_target
         cost_value_error = out[2, :, :num_costs] - cost_value_target
         gain, d_gain = loss._policy_gain_and_grad(ratio, clipped_ratio, adv, cost_adv)
+        critic_coeff, cost_critic_coeff = self._critic_coeffs
         terms = torch.stack([
             -gain.mean(),
-            loss.critic_coeff * value_error.square().mean(),
-            loss.cost_critic_coeff * cost_value_error.square().mean(),
+            critic_coeff * value_error.square().mean(),
+            cost_critic_coeff * cost_value_error.square().mean(),
             (clipped != log_weight).float().mean(),  # the clip fraction
         ])
         # the chain rule, written out: loss terms -> log-density -> (loc, log std) and the values
         d_log_prob = d_gain.mul_(-1.0 / len(obs))
         grad_out = torch.zeros_like(out)
         grad_out[0, :, :act_dim] = d_log_prob * z * inv_scale  # d log N(a; loc, s) / d loc = z / s
-        torch.mul(value_error, 2 * loss.critic_coeff / value_error.numel(), out=grad_out[1, :, :1])
-        torch.mul(cost_value_error, 2 * loss.cost_critic_coeff / cost_value_error.numel(),
-                  out=grad_out[2, :, :num_costs])
+        torch.mul(value_error, 2 * critic_coeff / value_error.numel(), out=grad_out[1, :, :1])
+        torch.mul(cost_value_error, 2 * cost_critic_coeff / cost_value_error.numel(), out=grad_out[2, :, :num_costs])
         packed.backward(grad_out, cache)
         torch.sum(d_log_prob * (z2 - 1), 0, out=self._log_std_grad)  # d / d log s = z^2 - 1
         self._adam.step()
@@ -215,9 +223,7 @@ class PPOUpdater:
         iters = 0
         kl = torch.zeros(())
         if self.fused:
-            self._adam.sync()
-            self._clip_bounds = tuple(float(b) for b in self.loss._clip_bounds)
-            packed_data = self._pack_epoch(flat)
+            packed_data = self._begin_packed_epoch(flat)
             totals = torch.zeros(4)
         for _ in range(self.update_iters):
             perm = torch.randperm(n)
