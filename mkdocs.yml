@@ -5,6 +5,7 @@ theme:
 nav:
   - Home: index.md
   - The cost convention: costs.md
+  - Training speed: performance.md
   - Tutorials:
       - Add a cost to any TorchRL env: tutorials/add-a-cost.md
       - PPO-Lagrangian in your own TorchRL loop: tutorials/ppo-lagrangian.md

@@ -159,6 +159,33 @@ def test_critic_losses_by_hand():
     assert out["loss_cost_critic"].item() == pytest.approx(2.0)
 
 
+@pytest.mark.parametrize("functional", [False, True])
+def test_critic_l2_penalty_by_hand(functional):
+    loss, (actor, critic, cost_critic) = make_loss(m=2, lam=[0.5, 0.5], critic_l2_coeff=0.1, functional=functional,
+                                                   **RAW)
+    with torch.no_grad():  # reward critic: w = 2, b = 1; cost critic: w = (1, 0), b = (0, 3)
+        critic.module.weight.fill_(2.0)
+        critic.module.bias.fill_(1.0)
+        cost_critic.module.weight.copy_(torch.tensor([[1.0], [0.0]]))
+        cost_critic.module.bias.copy_(torch.tensor([0.0, 3.0]))
+        if functional:  # the loss reads its own copies of the parameters
+            loss.critic_network_params.update_(TensorDict.from_module(critic))
+            loss.cost_critic_network_params.update_(TensorDict.from_module(cost_critic))
+    # in the forward (fixed_batch needs the functional loss), or on its own
+    penalty = loss(fixed_batch(loss, a_c=[[0.0, 0.0]] * 4))["loss_critic_l2"] if functional else loss.critic_l2_penalty()
+    assert "loss_critic_l2" in loss.out_keys
+    assert penalty.item() == pytest.approx(0.1 * (4 + 1 + 1 + 9))  # not averaged over the batch
+    penalty.backward()
+    params = ([*loss.critic_network_params.values(True, True), *loss.cost_critic_network_params.values(True, True)]
+              if functional else [*critic.parameters(), *cost_critic.parameters()])
+    for p in params:  # d/d theta of 0.1 * theta^2
+        torch.testing.assert_close(p.grad, 0.2 * p.detach())
+    assert all(p.grad is None for p in actor.parameters())
+    assert "loss_critic_l2" not in make_loss()[0](fixed_batch(make_loss()[0])).keys()
+    with pytest.raises(ValueError, match="critic_l2_coeff"):
+        make_loss(critic_l2_coeff=-1.0)
+
+
 def test_is_clip_ppo_loss_when_the_multiplier_is_zero():
     actor, critic, cost_critic = make_nets()
     lag = ClipPPOLagLoss(actor, critic, cost_critic, **RAW)

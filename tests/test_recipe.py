@@ -32,7 +32,8 @@ def tiny(**kw):
     "kwargs, match",
     [({"algo": "sac"}, "algo"), ({"cost_limit": -1.0}, "cost_limit"), ({"cost_limit": float("nan")}, "cost_limit"),
      ({"steps_per_epoch": 100, "num_envs": 3}, "multiple"), ({"target_kl": 0.0}, "target_kl"),
-     ({"minibatch_size": 10_000}, "minibatch_size"), ({"gamma": 1.5}, "gamma"), ({"logger": "excel"}, "logger")],
+     ({"minibatch_size": 10_000}, "minibatch_size"), ({"gamma": 1.5}, "gamma"), ({"logger": "excel"}, "logger"),
+     ({"critic_l2_coef": -1.0}, "critic_l2_coef")],
 )
 def test_config_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):

@@ -346,6 +346,8 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
             keys = list(ClipPPOLoss.out_keys.fget(self))
             keys.extend(["loss_penalty", "loss_cost_critic", "cost_surrogate", "penalty", "penalty_slope",
                          "episode_cost"])
+            if self.critic_l2_coeff:
+                keys.append("loss_critic_l2")
             if self.log_explained_variance:
                 keys.extend(["explained_variance", "cost_explained_variance"])
             if self.clip_value:

@@ -97,6 +97,10 @@ class ClipPPOLagLoss(ClipPPOLoss):
         cost_advantage_normalization (str): ``"center"`` (subtract the mean per
             constraint, default, OmniSafe), ``"standardize"`` or ``"none"``.
         cost_critic_coeff (float): weight of ``loss_cost_critic``. Defaults to ``1.0``.
+        critic_l2_coeff (float): adds ``loss_critic_l2 = critic_l2_coeff * sum(theta^2)``
+            over both critics' parameters (OmniSafe's ``use_critic_norm`` with
+            ``critic_norm_coef``, 0.001 in its PPO-family configs; the recipes use that).
+            Defaults to ``0.0`` (off, as in ``ClipPPOLoss``).
         clip_epsilon (float): the PPO clip. Defaults to ``0.2``.
         **kwargs: the other keyword arguments of :class:`~torchrl.objectives.ClipPPOLoss`
             (``entropy_bonus``, ``entropy_coeff`` (OmniSafe uses ``0.0``),
@@ -199,6 +203,7 @@ class ClipPPOLagLoss(ClipPPOLoss):
         normalize_advantage: bool = True,
         cost_advantage_normalization: Literal["center", "standardize", "none"] = "center",
         cost_critic_coeff: float = 1.0,
+        critic_l2_coeff: float = 0.0,
         clip_epsilon: float = 0.2,
         **kwargs,
     ):
@@ -209,6 +214,10 @@ class ClipPPOLagLoss(ClipPPOLoss):
             actor_network, critic_network, cost_critic_network, num_constraints,
             penalty_normalization, cost_surrogate, cost_advantage_normalization, cost_critic_coeff, kwargs,
         )
+        if isinstance(critic_l2_coeff, bool) or not isinstance(critic_l2_coeff, (int, float)) or not (
+            0 <= critic_l2_coeff < float("inf")
+        ):
+            raise ValueError(f"critic_l2_coeff must be a finite number >= 0, got {critic_l2_coeff!r}.")
         super().__init__(
             actor_network, critic_network, clip_epsilon=clip_epsilon, normalize_advantage=False, **kwargs
         )
@@ -227,6 +236,7 @@ class ClipPPOLagLoss(ClipPPOLoss):
             self.cost_critic_network_params = None
             self.target_cost_critic_network_params = None
         self.register_coeff_buffer("cost_critic_coeff", float(cost_critic_coeff), device=device)
+        self.critic_l2_coeff = float(critic_l2_coeff)
         self.register_buffer("lagrange_multiplier", torch.zeros(num_constraints, device=device))
         init = torch.as_tensor(lagrange_multiplier_init, dtype=torch.float32)
         self.set_multiplier(init.expand(num_constraints) if init.ndim == 0 else init)
@@ -306,6 +316,8 @@ class ClipPPOLagLoss(ClipPPOLoss):
         if self._out_keys is None:
             keys = list(ClipPPOLoss.out_keys.fget(self))
             keys.extend(["loss_cost_critic", "lagrange_multiplier", "cost_surrogate"])
+            if self.critic_l2_coeff:
+                keys.append("loss_critic_l2")
             if self.log_explained_variance:
                 keys.extend(["explained_variance", "cost_explained_variance"])
             if self.clip_value:
@@ -519,6 +531,15 @@ class ClipPPOLagLoss(ClipPPOLoss):
         grad = self.combine((r_unclipped <= r_clipped) * r_unclipped, (c_unclipped >= c_clipped) * c_unclipped)
         return gain, grad
 
+    def critic_l2_penalty(self) -> torch.Tensor:
+        """``critic_l2_coeff * sum(theta^2)`` over the trainable parameters of both critics (a scalar)."""
+        params = []
+        for net, net_params in ((self.critic_network, self.critic_network_params),
+                                (self.cost_critic_network, self.cost_critic_network_params)):
+            values = net_params.values(True, True) if self.functional else net.parameters()
+            params.extend(p for p in values if p.requires_grad)
+        return self.critic_l2_coeff * sum(p.square().sum() for p in params)
+
     def loss_cost_critic(self, tensordict: TensorDictBase):
         """The cost critic loss times ``cost_critic_coeff``, its value-clip fraction and explained variance."""
         if self.separate_losses:
@@ -604,6 +625,9 @@ class ClipPPOLagLoss(ClipPPOLoss):
         td_out.set("loss_critic", loss_critic)
         loss_cost_critic, cost_clip_fraction, cost_explained_variance = self.loss_cost_critic(tensordict)
         td_out.set("loss_cost_critic", loss_cost_critic)
+        if self.critic_l2_coeff:
+            td_out.set("loss_critic_l2", self.critic_l2_penalty())
+            keep_reduced = (*keep_reduced, "loss_critic_l2")
         for name, value in (("value_clip_fraction", value_clip_fraction), ("explained_variance", explained_variance),
                             ("cost_value_clip_fraction", cost_clip_fraction),
                             ("cost_explained_variance", cost_explained_variance)):

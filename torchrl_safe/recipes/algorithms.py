@@ -44,7 +44,8 @@ __all__ = ["Algorithm", "ALGORITHMS", "register_algorithm", "make_ppo_lag_loss",
 
 
 def recipe_loss_kwargs(cfg: "TrainConfig") -> dict[str, Any]:
-    """The settings every loss of the loop shares (OmniSafe's: l2 critic loss, no entropy by default).
+    """The settings every loss of the loop shares (OmniSafe's: l2 critic loss with its L2 parameter
+    penalty, no entropy by default).
 
     Advantages are normalised once per epoch over the whole batch by the loop
     (OmniSafe), so the loss's own per-minibatch normalisations are off. The
@@ -55,7 +56,7 @@ def recipe_loss_kwargs(cfg: "TrainConfig") -> dict[str, Any]:
     return dict(
         clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coef, entropy_bonus=cfg.entropy_coef > 0,
         loss_critic_type="l2", normalize_advantage=False, cost_advantage_normalization="none",
-        functional=False,
+        functional=False, critic_l2_coeff=cfg.critic_l2_coef,
     )
 
 

@@ -48,6 +48,8 @@ class TrainConfig:
     - ``activation``: ``tanh`` or ``relu``.
     - ``init_log_std``: initial log standard deviation of the Gaussian policy.
     - ``max_grad_norm``: gradient-norm clip, per network.
+    - ``critic_l2_coef``: L2 penalty ``coef * sum(theta^2)`` on both critics' parameters
+      (OmniSafe's ``use_critic_norm`` / ``critic_norm_coef``; 0 turns it off).
     - ``entropy_coef``: entropy bonus.
     - ``normalize_obs``: running observation normalisation.
     - ``cost_limit``: the limit d on the expected episode cost.
@@ -122,6 +124,7 @@ class TrainConfig:
     activation: str = "tanh"
     init_log_std: float = -0.5
     max_grad_norm: float = 40.0
+    critic_l2_coef: float = 0.001
     entropy_coef: float = 0.0
     normalize_obs: bool = True
     cost_limit: float = 25.0
@@ -205,6 +208,9 @@ class TrainConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {value!r}.")
         if not (math.isfinite(self.cost_limit) and self.cost_limit >= 0):
             raise ValueError(f"cost_limit must be >= 0, got {self.cost_limit!r}.")
+        if not (isinstance(self.critic_l2_coef, (int, float)) and math.isfinite(self.critic_l2_coef)
+                and self.critic_l2_coef >= 0):
+            raise ValueError(f"critic_l2_coef must be a finite number >= 0, got {self.critic_l2_coef!r}.")
         if self.activation not in ("tanh", "relu"):
             raise ValueError(f"activation must be 'tanh' or 'relu', got {self.activation!r}.")
         if self.logger not in ("csv", "tensorboard", "wandb"):

@@ -102,14 +102,21 @@ class TrustRegionUpdater:
         flat = flat.select(*dict.fromkeys(needed))  # index only what the critic losses read
         n = flat.numel()
         sums = {"loss_critic": 0.0, "loss_cost_critic": 0.0}
+        if self.loss.critic_l2_coeff:
+            sums["loss_critic_l2"] = 0.0
         steps = 0
         for _ in range(self.update_iters):
             for idx in torch.randperm(n).split(self.minibatch_size):
                 mb = flat[idx]
                 loss_critic = self.loss.loss_critic(mb)[0].mean()
                 loss_cost_critic = self.loss.loss_cost_critic(mb)[0].mean()
+                total = loss_critic + loss_cost_critic
+                if self.loss.critic_l2_coeff:  # OmniSafe's critic_norm_coef
+                    loss_l2 = self.loss.critic_l2_penalty()
+                    total = total + loss_l2
+                    sums["loss_critic_l2"] += float(loss_l2.detach())
                 self.optimizer.zero_grad(set_to_none=True)
-                (loss_critic + loss_cost_critic).backward()
+                total.backward()
                 for group in self.clip_groups:
                     torch.nn.utils.clip_grad_norm_(group, self.max_grad_norm)
                 self.optimizer.step()

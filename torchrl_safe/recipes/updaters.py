@@ -142,6 +142,9 @@ class PPOUpdater:
         self._adam.sync()
         self._clip_bounds = tuple(float(b) for b in self.loss._clip_bounds)
         self._critic_coeffs = (float(self.loss.critic_coeff), float(self.loss.cost_critic_coeff))
+        self._term_names = ["loss_objective", "loss_critic", "loss_cost_critic", "clip_fraction"]
+        if self.loss.critic_l2_coeff:
+            self._term_names.append("loss_critic_l2")
         keys = self.loss.tensor_keys
         names = [self.policy_head.in_keys[0], keys.action, keys.sample_log_prob, keys.advantage,
                  keys.cost_advantage, keys.value_target, keys.cost_value_target]
@@ -153,8 +156,8 @@ class PPOUpdater:
         return torch.cat(columns, -1)
 
     def _packed_step(self, minibatch: torch.Tensor) -> torch.Tensor:
-        """One gradient step on the packed networks; returns ``[loss_objective, loss_critic, loss_cost_critic,
-        clip_fraction]``.
+        """One gradient step on the packed networks; returns the values of ``self._term_names``
+        (``loss_objective``, ``loss_critic``, ``loss_cost_critic``, ``clip_fraction``, ``loss_critic_l2``).
 
         Forward: the three networks as one batched MLP. The policy term and its
         gradient are the loss module's ``_policy_gain_and_grad``; the critic
@@ -179,12 +182,15 @@ class PPOUpdater:
         cost_value_error = out[2, :, :num_costs] - cost_value_target
         gain, d_gain = loss._policy_gain_and_grad(ratio, clipped_ratio, adv, cost_adv)
         critic_coeff, cost_critic_coeff = self._critic_coeffs
-        terms = torch.stack([
+        terms = [
             -gain.mean(),
             critic_coeff * value_error.square().mean(),
             cost_critic_coeff * cost_value_error.square().mean(),
             (clipped != log_weight).float().mean(),  # the clip fraction
-        ])
+        ]
+        l2 = loss.critic_l2_coeff
+        if l2:  # l2 * sum(theta^2) over the critics: their rows of the packed buffer (the padding is 0)
+            terms.append(l2 * packed.data[1:].square().sum())
         # the chain rule, written out: loss terms -> log-density -> (loc, log std) and the values
         d_log_prob = d_gain.mul_(-1.0 / len(obs))
         grad_out = torch.zeros_like(out)
@@ -192,9 +198,11 @@ class PPOUpdater:
         torch.mul(value_error, 2 * critic_coeff / value_error.numel(), out=grad_out[1, :, :1])
         torch.mul(cost_value_error, 2 * cost_critic_coeff / cost_value_error.numel(), out=grad_out[2, :, :num_costs])
         packed.backward(grad_out, cache)
+        if l2:
+            packed.grad[1:].add_(packed.data[1:], alpha=2 * l2)
         torch.sum(d_log_prob * (z2 - 1), 0, out=self._log_std_grad)  # d / d log s = z^2 - 1
         self._adam.step()
-        return terms
+        return torch.stack(terms)
 
     def _loss_and_backward(self, minibatch: TensorDictBase) -> TensorDictBase:
         out = self.loss(minibatch)
@@ -224,7 +232,7 @@ class PPOUpdater:
         kl = torch.zeros(())
         if self.fused:
             packed_data = self._begin_packed_epoch(flat)
-            totals = torch.zeros(4)
+            totals = torch.zeros(len(self._term_names))
         for _ in range(self.update_iters):
             perm = torch.randperm(n)
             for idx in perm.split(self.minibatch_size):
@@ -241,7 +249,7 @@ class PPOUpdater:
             if self.target_kl is not None and kl > self.target_kl:
                 break
         if self.fused:
-            sums = dict(zip(("loss_objective", "loss_critic", "loss_cost_critic", "clip_fraction"), totals.tolist()))
+            sums = dict(zip(self._term_names, totals.tolist()))
         metrics = {k: v / steps for k, v in sums.items()}
         metrics.update(kl=float(kl), update_iters_done=iters, gradient_steps=steps)
         return metrics
