@@ -71,7 +71,7 @@ class TrainConfig:
     - ``fused_update``: the PPO family's packed gradient step where it is the same math
       (the actor and both critics as one batched MLP with a hand-written backward pass,
       and the clipped Adam step on the packed buffer; tested equal to the loss module's
-      step; about 3.5x cheaper per gradient step on CPU). See
+      step; about 6x cheaper per gradient step on CPU). See
       :class:`~torchrl_safe.recipes.updaters.PPOUpdater`.
     - ``device``: torch device.
     - ``max_episode_steps``: override of the task's time limit.

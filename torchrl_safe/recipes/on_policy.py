@@ -101,7 +101,10 @@ def _claim_run_dir(run_dir: Path, overwrite: bool) -> None:
             "--resume), start it afresh (overwrite=True, --overwrite), or choose another directory."
         )
     for path in held:
-        shutil.rmtree(path) if path.is_dir() else path.unlink()
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
 
 
 def _make_controller(cfg: TrainConfig, num_costs: int):

@@ -58,7 +58,10 @@ class PPOUpdater:
             Adam step is taken on the packed buffer
             (:class:`~torchrl_safe.recipes.packed_adam.PackedAdam`). Tested equal to
             the loss module's forward, backward, ``clip_grad_norm_`` and
-            ``Adam.step``; about 3x cheaper per gradient step on CPU.
+            ``Adam.step``; about 6x cheaper per gradient step on CPU
+            (``benchmarks/train_throughput.py``). Its metrics are the loss terms and
+            the clip fraction; the loss module's other diagnostics (ESS, ratio
+            statistics, explained variances) come with ``fused=False``.
     """
 
     def __init__(
@@ -155,15 +158,15 @@ class PPOUpdater:
             start += c.shape[-1]
         return torch.cat(columns, -1)
 
-    @torch.inference_mode()  # no autograd anywhere in the step: skip its bookkeeping (about 15% faster)
+    @torch.inference_mode()  # no autograd anywhere in the step: skip its bookkeeping (about 10% faster)
     def _packed_step(self, minibatch: torch.Tensor) -> torch.Tensor:
         """One gradient step on the packed networks; returns the values of ``self._term_names``
         (``loss_objective``, ``loss_critic``, ``loss_cost_critic``, ``clip_fraction``, ``loss_critic_l2``).
 
         Forward: the three networks as one batched MLP. The policy term and its
-        gradient are the loss module's ``_policy_gain_and_grad``; the critic
-        terms are the l2 loss. The backward pass
-        (Gaussian log-density, then the networks) is written out: no autograd graph.
+        gradient are the loss module's ``_policy_gain_and_grad``; the critic terms
+        are the l2 loss (and the L2 parameter penalty). The backward pass (Gaussian
+        log-density, then the networks) is written out: no autograd graph.
         """
         loss, packed = self.loss, self._packed
         obs, action, log_prob_old, adv, cost_adv, value_target, cost_value_target = (

@@ -104,8 +104,7 @@ class RunningObservationNorm(Transform):
     def _normalise(self, obs: torch.Tensor, seen: bool = False) -> torch.Tensor:
         if not seen and self.count == 0:
             return obs
-        scale = (self.m2 / self.count.clamp_min(1.0)).sqrt_().add_(self.eps)
-        out = ((obs - self.loc) / scale).to(obs.dtype)
+        out = ((obs - self.loc) / self.scale).to(obs.dtype)
         if self.clip is not None:
             out = out.clamp(-self.clip, self.clip)
         return out
