@@ -103,7 +103,8 @@ def breakdown(run: OnPolicyRun, rollout_steps_per_s: float, n: int = 2000) -> No
             ("bare gymnasium HalfCheetah-v4 step", _per_call_us(lambda: bare.step(action), n)),
             ("our base env (EnvBase.step_and_maybe_reset)",
              _per_call_us(lambda: env.base_env.step_and_maybe_reset(base_td.clone(False)), n)),
-            ("the transformed env the collector steps", _per_call_us(lambda: env.step_and_maybe_reset(td.clone(False)), n)),
+            ("the transformed env the collector steps",
+             _per_call_us(lambda: env.step_and_maybe_reset(td.clone(False)), n)),
             ("the rollout policy", _per_call_us(lambda: policy(td), n)),
         ]
     rows.append(("one collected step, end to end (this run)", 1e6 / rollout_steps_per_s))
@@ -127,7 +128,8 @@ def breakdown(run: OnPolicyRun, rollout_steps_per_s: float, n: int = 2000) -> No
         steps[fused] = (time.perf_counter() - t0) / metrics["gradient_steps"] * 1e3
     print("per gradient step (ms, one pass over the last epoch)")
     print(f"  {'packed step (the default)':48}{steps[True]:>8.2f}")
-    print(f"  {'loss module step (fused_update=False)':48}{steps[False]:>8.2f}   ratio {steps[False] / steps[True]:.2f}")
+    print(f"  {'loss module step (fused_update=False)':48}{steps[False]:>8.2f}"
+          f"   ratio {steps[False] / steps[True]:.2f}")
 
 
 if __name__ == "__main__":

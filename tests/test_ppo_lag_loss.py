@@ -172,7 +172,10 @@ def test_critic_l2_penalty_by_hand(functional):
             loss.critic_network_params.update_(TensorDict.from_module(critic))
             loss.cost_critic_network_params.update_(TensorDict.from_module(cost_critic))
     # in the forward (fixed_batch needs the functional loss), or on its own
-    penalty = loss(fixed_batch(loss, a_c=[[0.0, 0.0]] * 4))["loss_critic_l2"] if functional else loss.critic_l2_penalty()
+    if functional:
+        penalty = loss(fixed_batch(loss, a_c=[[0.0, 0.0]] * 4))["loss_critic_l2"]
+    else:
+        penalty = loss.critic_l2_penalty()
     assert "loss_critic_l2" in loss.out_keys
     assert penalty.item() == pytest.approx(0.1 * (4 + 1 + 1 + 9))  # not averaged over the batch
     penalty.backward()

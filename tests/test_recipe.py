@@ -173,7 +173,8 @@ def test_a_used_run_directory_is_refused_unless_overwritten(tmp_path, capsys):
     with pytest.raises(FileExistsError, match="already holds a run.*--resume.*--overwrite"):
         OnPolicyRun(tiny(total_steps=200), tmp_path / "run", progress=False)
     args = ["train", "--env", TOY, "--total-steps", "200", "--steps-per-epoch", "200", "--num-envs", "2",
-            "--minibatch-size", "50", "--update-iters", "1", "--out", str(tmp_path / "run"), "--no-progress", "--no-plot"]
+            "--minibatch-size", "50", "--update-iters", "1", "--out", str(tmp_path / "run"), "--no-progress",
+            "--no-plot"]
     assert main(args) == 2 and "already holds a run" in capsys.readouterr().err
     assert main(args + ["--overwrite", "--resume"]) == 2
     assert main(args + ["--overwrite"]) == 0
