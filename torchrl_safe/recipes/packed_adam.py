@@ -56,9 +56,10 @@ class PackedAdam:
         max_grad_norm: the clip of each member's gradient norm (``None``: no clip),
             as ``torch.nn.utils.clip_grad_norm_`` on that member's parameters.
 
-    The update runs in torch's fused Adam kernel (``torch._fused_adam_``, the one
-    behind ``Adam(fused=True)``; ``fused_kernel``), one call per run of networks
-    sharing a learning rate, or in the foreach formulas where torch lacks it.
+    On the CPU the update runs in torch's fused Adam kernel (``torch._fused_adam_``,
+    the one behind ``Adam(fused=True)``; ``fused_kernel``), one call per run of
+    networks sharing a learning rate; elsewhere, and where torch lacks the kernel,
+    in the foreach formulas (about 10 operations on the packed buffer).
     """
 
     def __init__(self, optimizer: torch.optim.Optimizer, packed: PackedMLPs, max_grad_norm: float | None):
@@ -74,7 +75,7 @@ class PackedAdam:
         self.beta1, self.beta2 = group["betas"]
         self.eps = group["eps"]
         self.steps = 0
-        self.fused_kernel = hasattr(torch, "_fused_adam_")
+        self.fused_kernel = hasattr(torch, "_fused_adam_") and packed.data.device.type == "cpu"
         self.sync()
 
     @staticmethod
@@ -138,7 +139,7 @@ class PackedAdam:
                                  "the packed update steps them all together.")
             self.steps = int(steps.pop())
         # every parameter's "step" is an entry of one tensor: one increment per step for all
-        self._step_counts = torch.full((len(slots),), float(self.steps))
+        self._step_counts = torch.full((len(slots),), float(self.steps))  # on the CPU, as torch's Adam keeps them
         self._step_count = self._step_counts[:1]
         for i, ((p, m), (_, v)) in enumerate(slots):
             st = state[p]

@@ -236,7 +236,7 @@ class PPOUpdater:
         kl = torch.zeros(())
         if self.fused:
             packed_data = self._begin_packed_epoch(flat)
-            totals = torch.zeros(len(self._term_names))
+            totals = torch.zeros(len(self._term_names), device=packed_data.device)
         for _ in range(self.update_iters):
             perm = torch.randperm(n)
             for idx in perm.split(self.minibatch_size):
