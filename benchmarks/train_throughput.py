@@ -21,6 +21,7 @@ torch.optim.Adam), on the last epoch's data.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 import time
 import warnings
@@ -29,7 +30,7 @@ import gymnasium as gym
 import torch
 
 from torchrl_safe.recipes import OnPolicyRun, TrainConfig
-from torchrl_safe.recipes.updaters import PPOUpdater
+from torchrl_safe.recipes.algorithms import make_ppo_updater
 
 OMNISAFE = {"end_to_end": 255.0, "rollout_s": 7.4, "update_s": 34.0, "steps_per_epoch": 10_000}
 
@@ -115,17 +116,14 @@ def breakdown(run: OnPolicyRun, rollout_steps_per_s: float, n: int = 2000) -> No
     cfg, batch = run.cfg, run.batch
     steps = {}
     for fused in (True, False):
-        updater = PPOUpdater(
-            run.loss, run.policy_head, run.optimizer,
-            clip_groups=[list(run.actor.parameters()), list(run.critic.parameters()),
-                         list(run.cost_critic.parameters())],
-            update_iters=1, minibatch_size=cfg.minibatch_size, target_kl=None, max_grad_norm=cfg.max_grad_norm,
-            fused=fused,
-        )
+        run.cfg = dataclasses.replace(cfg, fused_update=fused)
+        updater = make_ppo_updater(run)  # the run's own updater, with one pass and no early stop
+        updater.update_iters, updater.target_kl = 1, None
         assert updater.fused == fused
         t0 = time.perf_counter()
         metrics = updater.update(batch)
         steps[fused] = (time.perf_counter() - t0) / metrics["gradient_steps"] * 1e3
+    run.cfg = cfg
     print("per gradient step (ms, one pass over the last epoch)")
     print(f"  {'packed step (the default)':48}{steps[True]:>8.2f}")
     print(f"  {'loss module step (fused_update=False)':48}{steps[False]:>8.2f}"

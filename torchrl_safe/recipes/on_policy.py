@@ -28,6 +28,7 @@ Examples:
 from __future__ import annotations
 
 import math
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -90,8 +91,6 @@ def normalize_advantages(batch: TensorDictBase, loss: ClipPPOLagLoss) -> None:
 
 def _claim_run_dir(run_dir: Path, overwrite: bool) -> None:
     """Refuse (or, with ``overwrite``, clear) a directory that already holds a run."""
-    import shutil
-
     held = [p for p in (run_dir / "config.json", run_dir / CHECKPOINT.parent, run_dir / LOG_NAME) if p.exists()]
     if not held:
         return
