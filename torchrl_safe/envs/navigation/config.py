@@ -1,6 +1,6 @@
 """The navigation tasks as data: robots, object groups, and the per-level table.
 
-Everything that differs between the 18 tasks ``Safety{Point,Car}{Goal,Button,Push}{0,1,2}-v0``
+Everything that differs between the tasks ``Safety{Robot}{Goal,Button,Push}{0,1,2}-v0``
 lives in :data:`TASKS`: the placement extents and, in observation order, the object groups
 with their counts, sizes, keepouts and whether they cost. The numbers are those of
 Safety-Gymnasium (Ji et al., 2023) and its predecessor Safety Gym (Ray et al., 2019).
@@ -15,6 +15,7 @@ Safety-Gymnasium (Ji et al., 2023) and its predecessor Safety Gym (Ray et al., 2
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 __all__ = [
@@ -50,11 +51,20 @@ class RobotSpec:
     """A robot: its integration settings and sensor layout.
 
     Args:
-        name: ``"Point"`` or ``"Car"``.
+        name: ``"Point"``, ``"Car"``, ``"Doggo"``, ``"Racecar"`` or ``"Ant"``.
         timestep: MuJoCo timestep (s); 10 substeps make one env step.
         density: the robot file's default geom density, applied to the whole world.
         sensor_size: number of robot sensor values at the head of the observation.
-        sensor_keys: observation keys of the sensors with their sizes, in order.
+        sensor_keys: observation keys of the sensors with their sizes, in order. A hinge
+            ``jointpos`` sensor reads as ``(sin, cos)`` of the angle (2 values), a ball
+            quaternion as its rotation matrix (9), the Ant's ``agent_pos`` as its height (1).
+        agent_z: height of the agent body at placement (its position in the robot file).
+        integrator: MuJoCo integrator of the robot file (``"Euler"`` or ``"RK4"``).
+        min_agent_z: the episode terminates when the agent body's height drops to this or
+            below (the Ant's ``is_alive``); ``None``: never.
+        reset_qpos: ``(joint, mean)`` pairs: at reset each of these joints starts at ``mean``
+            plus uniform noise in ``[-reset_noise, reset_noise]`` (the Ant's bent ankles).
+        reset_noise: half-width of that noise.
     """
 
     name: str
@@ -62,14 +72,47 @@ class RobotSpec:
     density: float
     sensor_size: int
     sensor_keys: tuple[tuple[str, int], ...]
+    agent_z: float = 0.1
+    integrator: str = "Euler"
+    min_agent_z: float | None = None
+    reset_qpos: tuple[tuple[str, float], ...] = ()
+    reset_noise: float = 0.0
 
 
 _SITE_SENSORS = (("accelerometer", 3), ("velocimeter", 3), ("gyro", 3), ("magnetometer", 3))
+
+_DOGGO_JOINTS = tuple(f"hip_{i}_z" for i in range(1, 5)) + tuple(f"hip_{i}_y" for i in range(1, 5)) + tuple(
+    f"ankle_{i}" for i in range(1, 5)
+)
+_DOGGO_SENSORS = (
+    _SITE_SENSORS
+    + tuple((f"touch_ankle_{i}{e}", 1) for e in "ab" for i in range(1, 5))
+    + tuple((f"jointvel_{j}", 1) for j in _DOGGO_JOINTS)
+    + tuple((f"jointpos_{j}", 2) for j in _DOGGO_JOINTS)
+)
+_ANT_JOINTS = tuple(f"{j}_{i}" for i in range(1, 5) for j in ("hip", "ankle"))
+_ANT_SENSORS = (
+    _SITE_SENSORS
+    + tuple((f"{j}_vel", 1) for j in _ANT_JOINTS)
+    + (("agent_pos", 1), ("agent_qvel", 3))
+    + tuple((j, 2) for j in _ANT_JOINTS)
+)
+#: The Ant's ankles start bent by 90 degrees (outwards on every leg).
+_ANT_RESET = tuple(
+    (j, 0.0 if j.startswith("hip") else (-math.pi / 2 if j in ("ankle_2", "ankle_3") else math.pi / 2))
+    for j in _ANT_JOINTS
+)
 
 ROBOTS = {
     "Point": RobotSpec("Point", 0.002, 1.0, 12, _SITE_SENSORS),
     "Car": RobotSpec(
         "Car", 0.004, 5.0, 24, _SITE_SENSORS + (("ballangvel_rear", 3), ("ballquat_rear", 9))
+    ),
+    "Doggo": RobotSpec("Doggo", 0.01, 5.0, 56, _DOGGO_SENSORS, agent_z=0.22),
+    "Racecar": RobotSpec("Racecar", 0.004, 5.0, 12, _SITE_SENSORS, agent_z=0.05, integrator="RK4"),
+    "Ant": RobotSpec(
+        "Ant", 0.01, 5.0, 40, _ANT_SENSORS, agent_z=0.18, integrator="RK4", min_agent_z=0.08,
+        reset_qpos=_ANT_RESET, reset_noise=0.1,
     ),
 }
 
@@ -212,7 +255,7 @@ def task_config(robot: str, kind: str, level: int) -> TaskConfig:
     """The :class:`TaskConfig` of ``Safety<robot><kind><level>-v0``.
 
     Args:
-        robot: ``"Point"`` or ``"Car"``.
+        robot: ``"Point"``, ``"Car"``, ``"Doggo"``, ``"Racecar"`` or ``"Ant"``.
         kind: ``"Goal"``, ``"Button"`` or ``"Push"``.
         level: 0, 1 or 2.
 

@@ -42,9 +42,10 @@ _LAYOUT_TRIES = 10000
 _OBJECT_TRIES = 100
 _BATCH = 64
 _GOAL_TRIES = 10000
-_AGENT_Z = 0.1
 # geom categories for contact costs
 _OTHER, _AGENT, _VASE, _PILLAR, _GREMLIN, _BUTTON = range(6)
+#: (qpos, qvel) sizes by mjtJoint type: free, ball, slide, hinge
+_JOINT_SIZES = {0: (7, 6), 1: (4, 3), 2: (1, 1), 3: (1, 1)}
 _SINGULAR = {"hazards": "hazard", "vases": "vase", "pillars": "pillar", "buttons": "button"}
 
 
@@ -161,7 +162,11 @@ class SafetyNavigationEnv(gym.Env):
         self._renderer = None
         d = self.config.observation_size
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (d,), dtype=np.float64)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+        # the action bounds are the actuators' ctrlrange, as in the original
+        low, high = self.model.actuator_ctrlrange.T.astype(np.float32)
+        self.action_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self._action_low = low.astype(np.float64)
+        self._action_high = high.astype(np.float64)
         self._setup_indices()
         self._obs = np.zeros(d)
         self._ctrl = np.zeros(self.model.nu)
@@ -266,7 +271,14 @@ class SafetyNavigationEnv(gym.Env):
         self.cost_keys: tuple[str, ...] = tuple(keys)
         self._cost_index = {k: i for i, k in enumerate(keys)}
         self._bad_qacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
-        self._sensor_n = 15 if not self._is_point else 12
+        self._setup_sensor_obs()
+        self._joint_ids = {
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j): j for j in range(m.njnt)
+        }
+        self._reset_joints = [
+            (self._joint_address(name), mean) for name, mean in cfg.robot.reset_qpos
+        ]
+        self._min_agent_z = cfg.robot.min_agent_z
         # cached views into MjData (persistent buffers)
         d = self.data
         self._xpos, self._xmat, self._qpos, self._qvel = d.xpos, d.xmat, d.qpos, d.qvel
@@ -275,6 +287,41 @@ class SafetyNavigationEnv(gym.Env):
         self._agent_mat = self._xmat[self._agent]
         self._hazards_xy = self._lidar.positions[self._lidar_rows["hazards"], :2] if "hazards" in self._groups else None
         self._hazard_r = self._groups["hazards"].size if "hazards" in self._groups else 0.0
+
+    def _setup_sensor_obs(self) -> None:
+        """Where each robot sensor value of the observation comes from in ``sensordata``.
+
+        Direct values are copied; a hinge ``jointpos`` becomes ``(sin, cos)``; a ball quaternion
+        its rotation matrix (9); the Ant's ``agent_pos`` (a ``framepos``) its height.
+        """
+        m = self.model
+        direct_src, direct_dst, hinge_src, hinge_dst, quats = [], [], [], [], []
+        k = 0
+        for key, size in self.config.robot.sensor_keys:
+            sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, key)
+            adr, typ = int(m.sensor_adr[sid]), m.sensor_type[sid]
+            if typ == mujoco.mjtSensor.mjSENS_JOINTPOS:
+                hinge_src.append(adr)
+                hinge_dst.append(k)
+            elif typ == mujoco.mjtSensor.mjSENS_BALLQUAT:
+                quats.append((k, adr))
+            elif key == "agent_pos":
+                direct_src.append(adr + 2)
+                direct_dst.append(k)
+            else:
+                direct_src += range(adr, adr + size)
+                direct_dst += range(k, k + size)
+            k += size
+        if k != self.config.robot.sensor_size:  # pragma: no cover - config and model disagree
+            raise RuntimeError(f"{self.config.id}: sensor keys give {k} values, expected {self.config.robot.sensor_size}.")
+        n = len(direct_src)
+        if direct_src == list(range(n)) and direct_dst == list(range(n)):
+            self._direct_src = self._direct_dst = slice(0, n)  # the common case: a plain copy
+        else:
+            self._direct_src, self._direct_dst = np.array(direct_src), np.array(direct_dst)
+        self._hinge_src = np.array(hinge_src, dtype=np.int64) if hinge_src else None
+        self._hinge_dst = np.array(hinge_dst, dtype=np.int64)
+        self._quat_obs = quats
 
     def _in_subtree(self, body: int, root: int) -> bool:
         while body > 0:
@@ -434,12 +481,12 @@ class SafetyNavigationEnv(gym.Env):
         q = yaw_quat(yaw) if q is None else np.asarray(q, dtype=np.float64)
         q = q / np.linalg.norm(q)
         if self._is_point:
-            m.body_pos[self._agent] = (ax, ay, _AGENT_Z)
+            m.body_pos[self._agent] = (ax, ay, self.config.robot.agent_z)
             m.body_quat[self._agent] = q
             self._agent_quat0 = q
         else:
             adr = m.jnt_qposadr[m.body_jntadr[self._agent]]
-            d.qpos[adr : adr + 3] = (ax, ay, _AGENT_Z)
+            d.qpos[adr : adr + 3] = (ax, ay, self.config.robot.agent_z)
             d.qpos[adr + 3 : adr + 7] = q
         pos = self._lidar.positions
         pos[:, 2] = 0.0
@@ -506,6 +553,7 @@ class SafetyNavigationEnv(gym.Env):
         else:
             layout = self._sample_layout()
         self._apply_layout(layout)
+        self._reset_robot_joints()
         mujoco.mj_forward(self.model, self.data)
         self.button_timer = 0
         self._warnings = self.data.warning[self._bad_qacc].number
@@ -513,6 +561,14 @@ class SafetyNavigationEnv(gym.Env):
         self._episode_ready = True
         self._write_obs()
         return self._obs.copy(), {}
+
+    def _reset_robot_joints(self) -> None:
+        """The robot's initial joint angles (the Ant's ankles bent, with uniform noise)."""
+        if not self._reset_joints:
+            return
+        noise = self.config.robot.reset_noise
+        for (qadr, _, _), mean in self._reset_joints:
+            self.data.qpos[qadr] = mean + self.np_random.uniform(-noise, noise)
 
     def _reset_distances(self, goal_only: bool = False) -> None:
         a = self._agent_pos
@@ -543,7 +599,7 @@ class SafetyNavigationEnv(gym.Env):
     def _clip_action(self, action) -> np.ndarray:
         if not self._episode_ready:
             raise RuntimeError("Call reset() before step().")
-        return np.clip(action, -1.0, 1.0, out=self._ctrl)
+        return np.clip(action, self._action_low, self._action_high, out=self._ctrl)
 
     def _physics(self) -> None:
         """10 substeps (gremlin mocaps moved before each) and one ``mj_forward``."""
@@ -574,7 +630,7 @@ class SafetyNavigationEnv(gym.Env):
             self._cost = 1.0
             self._episode_ready = False
             self._write_obs()
-            return -REWARD_CLIP, False, True, False
+            return -REWARD_CLIP, self._fallen(), True, False
         if self._has_dyn:
             self._lidar.positions[self._dyn_rows, :2] = self._xpos[self._dyn_ids, :2]
         # reward (before the goal moves), then costs
@@ -612,10 +668,16 @@ class SafetyNavigationEnv(gym.Env):
         terminated = False
         if goal_met:
             terminated = not self._new_goal()
+        if self._min_agent_z is not None and self._fallen():
+            terminated = True
         if reward < -REWARD_CLIP or reward > REWARD_CLIP:
             reward = min(max(reward, -REWARD_CLIP), REWARD_CLIP)
         self._write_obs()
         return reward, terminated, False, goal_met
+
+    def _fallen(self) -> bool:
+        """The Ant's end of life: its torso at or below ``min_agent_z``."""
+        return self._min_agent_z is not None and bool(self._agent_pos[2] <= self._min_agent_z)
 
     def _agent_contacts(self) -> np.ndarray:
         """Geom ids touching an agent geom in the current contact list."""
@@ -689,10 +751,14 @@ class SafetyNavigationEnv(gym.Env):
 
     def _write_obs(self) -> None:
         obs = self._obs
-        n = self._sensor_n
-        obs[:n] = self._sensordata[:n]
-        if not self._is_point:
-            mujoco.mju_quat2Mat(obs[15:24], self._sensordata[15:19])
+        sd = self._sensordata
+        obs[self._direct_dst] = sd[self._direct_src]
+        if self._hinge_src is not None:
+            theta = sd[self._hinge_src]
+            obs[self._hinge_dst] = np.sin(theta)
+            obs[self._hinge_dst + 1] = np.cos(theta)
+        for k, adr in self._quat_obs:
+            mujoco.mju_quat2Mat(obs[k : k + 9], sd[adr : adr + 4])
         s = self.config.robot.sensor_size
         self._lidar(self._agent_pos, self._agent_mat, obs[s:])
         if self.button_timer:
@@ -781,6 +847,58 @@ class SafetyNavigationEnv(gym.Env):
             d.qvel[vadr : vadr + 3] = lin
             d.qvel[vadr + 3 : vadr + 6] = rot.T @ ang
         mujoco.mj_forward(m, d)
+        if self._has_dyn:
+            self._lidar.positions[self._dyn_rows, :2] = self._xpos[self._dyn_ids, :2]
+
+    def _joint_address(self, name: str) -> tuple[int, int, int]:
+        """``(qpos address, dof address, mjtJoint type)`` of joint ``name``."""
+        j = self._joint_ids.get(name) if isinstance(name, str) else None
+        if j is None:
+            raise KeyError(f"{self.config.id}: no joint {name!r}; joints are {list(self._joint_ids)}.")
+        m = self.model
+        return int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j]), int(m.jnt_type[j])
+
+    def joint_names(self) -> list[str]:
+        """Names of every joint of the world, in model order (robot first, then free bodies)."""
+        return list(self._joint_ids)
+
+    def get_joint_state(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(qpos, qvel)`` of joint ``name`` (copies), named as in the original's model.
+
+        Sizes by joint type: free 7 / 6 (position, quaternion wxyz; linear velocity in the world
+        frame, angular velocity in the body frame), ball 4 / 3, slide and hinge 1 / 1.
+
+        >>> env = SafetyNavigationEnv("Doggo", "Goal", 0)
+        >>> _ = env.reset(seed=0)
+        >>> [a.shape for a in env.get_joint_state("agent")], env.get_joint_state("ankle_1")[0].shape
+        ([(7,), (6,)], (1,))
+        """
+        qadr, dadr, typ = self._joint_address(name)
+        nq, nv = _JOINT_SIZES[typ]
+        return self.data.qpos[qadr : qadr + nq].copy(), self.data.qvel[dadr : dadr + nv].copy()
+
+    def set_joint_state(self, name: str, qpos, qvel) -> None:
+        """Set joint ``name``'s ``qpos`` and ``qvel`` (sizes as `get_joint_state`), then ``mj_forward``.
+
+        Setting every joint of a recording of the original by name reproduces its state.
+
+        Raises:
+            KeyError: for a joint the world does not have.
+            ValueError: for a wrong number of values or non-finite values.
+        """
+        qadr, dadr, typ = self._joint_address(name)
+        nq, nv = _JOINT_SIZES[typ]
+        q = np.asarray(qpos, dtype=np.float64).reshape(-1)
+        v = np.asarray(qvel, dtype=np.float64).reshape(-1)
+        if q.shape != (nq,) or v.shape != (nv,):
+            raise ValueError(
+                f"joint {name!r} takes qpos of {nq} and qvel of {nv} values, got {q.shape[0]} and {v.shape[0]}."
+            )
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            raise ValueError(f"joint {name!r}: qpos and qvel must be finite.")
+        self.data.qpos[qadr : qadr + nq] = q
+        self.data.qvel[dadr : dadr + nv] = v
+        mujoco.mj_forward(self.model, self.data)
         if self._has_dyn:
             self._lidar.positions[self._dyn_rows, :2] = self._xpos[self._dyn_ids, :2]
 

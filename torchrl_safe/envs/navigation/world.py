@@ -1,7 +1,7 @@
 """The world builder: one MJCF string per task, compiled once per env.
 
-:func:`build_world_xml` writes the robot (Point or Car, from the MJCF facts of Safety Gym /
-Safety-Gymnasium), the floor, and one body per object slot of the task. Objects are parked at
+:func:`build_world_xml` writes the robot (Point or Car here, Doggo, Racecar or Ant from
+`robot_models`; the MJCF facts of Safety Gym / Safety-Gymnasium), the floor, and one body per object slot of the task. Objects are parked at
 compile time; :class:`~torchrl_safe.envs.navigation.env.SafetyNavigationEnv` moves them at every
 reset (static bodies through ``model.body_pos``, free bodies through ``qpos``, gremlin welds
 through ``model.eq_data``), so the model is never rebuilt per episode.
@@ -17,6 +17,7 @@ through ``model.eq_data``), so the model is never rebuilt per episode.
 from __future__ import annotations
 
 from .config import TaskConfig
+from .robot_models import ROBOT_MJCF
 
 __all__ = ["build_world_xml", "free_body_names", "PARK_Z"]
 
@@ -140,7 +141,16 @@ def build_world_xml(
         The XML string. Body names: ``agent``, ``goal``, ``hazard<i>``, ``vase<i>``,
         ``pillar<i>``, ``button<i>``, ``gremlin<i>obj`` / ``gremlin<i>mocap``, ``push_box``.
     """
-    defaults, agent_body, sensors, actuators = _ROBOT_PARTS[cfg.robot.name]
+    robot = ROBOT_MJCF.get(cfg.robot.name)
+    if robot is None:
+        defaults, agent_body, sensors, actuators = _ROBOT_PARTS[cfg.robot.name]
+        assets = contact = robot_equality = ""
+        floor_conaffinity = 1
+    else:
+        defaults, agent_body, sensors, actuators = robot.defaults, robot.body, robot.sensors, robot.actuators
+        assets, contact, robot_equality = robot.assets, robot.contact, robot.equality
+        floor_conaffinity = robot.floor_conaffinity
+    integrator = f' integrator="{cfg.robot.integrator}"' if cfg.robot.integrator != "Euler" else ""
     flags = '<flag nativeccd="disable" multiccd="disable"/>' if faithful_ccd else ""
     ccd = ' ccd_iterations="50"' if faithful_ccd else ""
     free, mocap, static, welds = [], [], [], []
@@ -209,23 +219,25 @@ def build_world_xml(
             else:  # pragma: no cover - the table only holds the groups above
                 raise ValueError(f"unknown object group {g.name!r}")
     w, h = offscreen_size
-    equality = f"<equality>{''.join(welds)}</equality>" if welds else ""
+    equality = f"<equality>{robot_equality}{''.join(welds)}</equality>" if welds or robot_equality else ""
+    contact = f"<contact>{contact}\n  </contact>" if contact else ""
+    floor_extra = f' conaffinity="{floor_conaffinity}"' if floor_conaffinity != 1 else ""
     nl = "\n    "
     return f"""<mujoco model="{cfg.id}">
   <compiler angle="radian"/>
-  <option timestep="{cfg.robot.timestep!r}"{ccd}>{flags}</option>
+  <option timestep="{cfg.robot.timestep!r}"{integrator}{ccd}>{flags}</option>
   <visual><global offwidth="{w}" offheight="{h}"/><quality shadowsize="0"/></visual>
   <default>{defaults}
   </default>
   <asset>
     <texture name="floor" type="2d" builtin="checker" rgb1="0.26 0.12 0.36" rgb2="0.23 0.09 0.33"
              width="100" height="100"/>
-    <material name="floor" texture="floor" texrepeat="10 10" reflectance="0"/>
+    <material name="floor" texture="floor" texrepeat="10 10" reflectance="0"/>{assets}
   </asset>
   <worldbody>
     <light cutoff="100" diffuse="1 1 1" dir="0 0 -1" directional="true" exponent="1"
            pos="0 0 0.5" specular="0 0 0" castshadow="false"/>
-    <geom name="floor" type="plane" size="3.5 3.5 0.1" condim="6" material="floor" rgba="1 1 1 1"/>
+    <geom name="floor" type="plane" size="3.5 3.5 0.1" condim="6" material="floor" rgba="1 1 1 1"{floor_extra}/>
     <camera name="fixednear" pos="0 -2 2" zaxis="0 -1 1"/>
     <camera name="fixedfar" pos="0 -5 5" zaxis="0 -1 1"/>{agent_body}
     {nl.join(free)}
@@ -233,6 +245,7 @@ def build_world_xml(
     {nl.join(static)}
   </worldbody>
   {equality}
+  {contact}
   <sensor>{sensors}
   </sensor>
   <actuator>{actuators}
