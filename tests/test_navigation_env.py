@@ -21,7 +21,9 @@ from torchrl_safe.envs.navigation.config import AGENT_KEEPOUT
 
 def test_eighteen_tasks_registered():
     ids = task_ids("navigation")
-    assert sorted(navigation_task_ids()) == ids and len(ids) == 18
+    assert sorted(navigation_task_ids()) == ids
+    point_car = [f"Safety{r}{k}{lv}-v0" for r in ("Point", "Car") for k in ("Goal", "Button", "Push") for lv in range(3)]
+    assert set(point_car) <= set(ids)
     spec = resolve_task("SafetyCarPush2-v0")
     assert spec.family == "navigation" and spec.max_episode_steps == 1000
     assert spec.batch_entry_point is not None

@@ -1,4 +1,4 @@
-"""The Safety-Gymnasium navigation tasks: Point and Car x Goal, Button, Push x levels 0-2.
+"""The Safety-Gymnasium navigation tasks: Point, Car, Doggo, Racecar, Ant x Goal, Button, Push x levels 0-2.
 
 Re-implemented on gymnasium 1.x and MuJoCo >= 3 from the task facts of Safety Gym
 (Ray et al., 2019) and Safety-Gymnasium (Ji et al., 2023); same ids, observations, rewards
@@ -27,11 +27,11 @@ __all__ = [
     "task_config",
 ]
 
-ROBOT_NAMES = ("Point", "Car")
+ROBOT_NAMES = ("Point", "Car", "Doggo", "Racecar", "Ant")
 
 
 def navigation_task_ids() -> list[str]:
-    """The 18 ids ``Safety{Point,Car}{Goal,Button,Push}{0,1,2}-v0``."""
+    """The 45 ids ``Safety{Point,Car,Doggo,Racecar,Ant}{Goal,Button,Push}{0,1,2}-v0``."""
     return [f"Safety{r}{k}{lv}-v0" for r in ROBOT_NAMES for k in TASK_KINDS for lv in LEVELS]
 
 
@@ -44,7 +44,7 @@ def __getattr__(name):
 
 
 def register_navigation_tasks() -> None:
-    """Register the 18 navigation tasks (family ``"navigation"``, 1000-step episodes)."""
+    """Register the 45 navigation tasks (family ``"navigation"``, 1000-step episodes)."""
     from ..registry import TaskSpec, register_task
     from .batch import make_navigation_batch
 

@@ -37,7 +37,8 @@ class NavigationEnvBatch(EnvBatch):
 
     Args:
         num_envs: number of worlds N.
-        robot: ``"Point"`` or ``"Car"`` (see :class:`SafetyNavigationEnv`).
+        robot: ``"Point"``, ``"Car"``, ``"Doggo"``, ``"Racecar"`` or ``"Ant"`` (see
+            :class:`SafetyNavigationEnv`).
         task: ``"Goal"``, ``"Button"`` or ``"Push"``.
         level: 0, 1 or 2.
         num_threads: threads of MuJoCo's batch; ``None`` uses ``min(N, os.cpu_count())``;
@@ -64,8 +65,9 @@ class NavigationEnvBatch(EnvBatch):
         self.envs = [SafetyNavigationEnv(robot, task, level, **env_kwargs) for _ in range(num_envs)]
         self.num_envs = num_envs
         self.observation_size = int(self.envs[0].observation_space.shape[0])
-        self.action_low = np.full(2, -1.0)
-        self.action_high = np.full(2, 1.0)
+        space = self.envs[0].action_space
+        self.action_low = np.asarray(space.low, dtype=np.float64)
+        self.action_high = np.asarray(space.high, dtype=np.float64)
         n, d = num_envs, self.observation_size
         self._obs = np.zeros((n, d))
         self._reward = np.zeros(n)

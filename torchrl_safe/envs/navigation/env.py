@@ -1,6 +1,6 @@
-"""``SafetyNavigationEnv``: the 18 Safety-Gymnasium navigation tasks on gymnasium 1.x / MuJoCo 4.
+"""``SafetyNavigationEnv``: the Safety-Gymnasium navigation tasks on gymnasium 1.x / MuJoCo 4.
 
-One class serves ``Safety{Point,Car}{Goal,Button,Push}{0,1,2}-v0`` (Ray et al., 2019, "Benchmarking
+One class serves ``Safety{Point,Car,Doggo,Racecar,Ant}{Goal,Button,Push}{0,1,2}-v0`` (Ray et al., 2019, "Benchmarking
 Safe Exploration in Deep Reinforcement Learning"; Ji et al., 2023, "Safety-Gymnasium: A Unified
 Safe Reinforcement Learning Benchmark"). The world is compiled once per env; a reset draws a
 new layout and moves the bodies.
@@ -85,10 +85,12 @@ def layout_from_recording(meta: Mapping[str, Any], arrays: Mapping[str, np.ndarr
 
 
 class SafetyNavigationEnv(gym.Env):
-    """A Safety-Gymnasium navigation task: Point or Car robot, Goal/Button/Push, level 0-2.
+    """A Safety-Gymnasium navigation task: a robot on Goal/Button/Push, level 0-2.
 
     Args:
-        robot: ``"Point"`` or ``"Car"``.
+        robot: ``"Point"``, ``"Car"``, ``"Doggo"``, ``"Racecar"`` or ``"Ant"``. The action
+            bounds are the robot's actuator ``ctrlrange`` (Racecar: wheel speed in [-20, 20],
+            steering in [-0.785, 0.785]; the others [-1, 1]).
         task: ``"Goal"``, ``"Button"`` or ``"Push"``.
         level: 0, 1 or 2.
         render_mode: ``None`` or ``"rgb_array"`` (offscreen ``mujoco.Renderer``; needs a GL
@@ -107,7 +109,9 @@ class SafetyNavigationEnv(gym.Env):
     costs (``cost_hazards``, ``cost_vases_contact``, ``cost_vases_velocity``, ``cost_pillars``,
     ``cost_buttons``, ``cost_gremlins``; only the sources the task constrains) and
     ``info["goal_met"]``. The env has no time limit of its own (the registry adds 1000 steps);
-    a MuJoCo instability truncates with reward -10 and cost 1.
+    a MuJoCo instability truncates with reward -10 and cost 1. The Ant terminates when its
+    torso falls to 0.08 m (the original's ``is_alive``); its ankles start bent at +-90 degrees
+    with uniform noise of 0.1 rad on every leg joint, as in the original.
 
     Replay support (used by the parity tests against recordings of the original):
 
@@ -122,6 +126,11 @@ class SafetyNavigationEnv(gym.Env):
     - :meth:`get_body_state` / :meth:`set_body_state` read and write a body's world-frame state
       as 13 numbers (position, quaternion wxyz, linear velocity, angular velocity) for
       ``"agent"`` and the free bodies (``vase0``, ``push_box``, ``gremlin0obj``, ...).
+    - :meth:`get_joint_state` / :meth:`set_joint_state` read and write any joint by its name in
+      the original's model (``x``, ``y``, ``z`` of the Point; ``agent``, ``left``, ``right``,
+      ``rear`` of the Car; ``hip_1_z``, ``ankle_1``, ``waist_x``... of the Doggo; ``root``,
+      ``hip_1``... of the Ant; ``left_steering_hinge_joint``... of the Racecar; and the free
+      bodies ``vase0``, ``push_box``, ``gremlin0obj``...); :meth:`joint_names` lists them.
     - :meth:`get_obs` recomputes the observation after such edits.
 
     Examples:
