@@ -1,7 +1,7 @@
 """Throughput of the navigation tasks: our env against bare MuJoCo physics of the same world.
 
-For SafetyPointGoal1, SafetyCarGoal1 and SafetyPointButton1 (or the ids given) it prints, side
-by side and as ratios:
+For SafetyPointGoal1, SafetyCarGoal1, SafetyPointButton1 and the Goal1 task of each other robot
+(Doggo, Racecar, Ant), or the ids given, it prints, side by side and as ratios:
 
 - ``env``: env steps/s of :class:`SafetyNavigationEnv` with random actions, resets included
   (a reset every 1000 steps, as the time limit does);
@@ -38,6 +38,9 @@ TASKS = {
     "SafetyPointGoal1-v0": ("Point", "Goal", 1),
     "SafetyCarGoal1-v0": ("Car", "Goal", 1),
     "SafetyPointButton1-v0": ("Point", "Button", 1),
+    "SafetyDoggoGoal1-v0": ("Doggo", "Goal", 1),
+    "SafetyRacecarGoal1-v0": ("Racecar", "Goal", 1),
+    "SafetyAntGoal1-v0": ("Ant", "Goal", 1),
 }
 
 
@@ -79,7 +82,7 @@ def batch_rate(batch: NavigationEnvBatch, actions: np.ndarray, episode: int = 10
     n = batch.num_envs
     batch.reset(np.arange(n), list(range(n)))
     steps = len(actions) // n
-    acts = actions[: steps * n].reshape(steps, n, 2)
+    acts = actions[: steps * n].reshape(steps, n, actions.shape[1])
     t0 = time.perf_counter()
     for k, a in enumerate(acts):
         _, _, _, terminated, truncated = batch.step(a)
@@ -116,8 +119,9 @@ def main(argv=None) -> None:
         threaded = NavigationEnvBatch(args.num_envs, robot, kind, level, num_threads=args.threads)
         serial = NavigationEnvBatch(args.num_envs, robot, kind, level, num_threads=1)
         procs = ProcessEnvBatch(f"Safety{robot}{kind}{level}-v0", args.procs_envs, args.workers)
-        actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, 2))
-        proc_actions = np.random.default_rng(0).uniform(-1, 1, (max(args.steps, 8 * args.procs_envs), 2))
+        low, high = env.action_space.low, env.action_space.high
+        actions = np.random.default_rng(0).uniform(low, high, (args.steps, len(low)))
+        proc_actions = np.random.default_rng(0).uniform(low, high, (max(args.steps, 8 * args.procs_envs), len(low)))
         best = dict(env=0.0, bare=0.0, native=0.0, batch=0.0, batch1=0.0, procs=0.0, reset=np.inf)
         for _ in range(args.rounds):
             best["env"] = max(best["env"], env_rate(env, actions))
@@ -146,7 +150,7 @@ def main(argv=None) -> None:
 def _parse(env_id: str):
     import re
 
-    m = re.fullmatch(r"(?:torchrl_safe/)?Safety(Point|Car)(Goal|Button|Push)([012])-v0", env_id)
+    m = re.fullmatch(r"(?:torchrl_safe/)?Safety(Point|Car|Doggo|Racecar|Ant)(Goal|Button|Push)([012])-v0", env_id)
     if m is None:
         raise SystemExit(f"not a navigation id: {env_id}")
     return m.group(1), m.group(2), int(m.group(3))
