@@ -168,6 +168,17 @@ def test_obs_keys_and_action_bounds_match_the_original(case):
 
 
 @pytest.mark.parametrize("case", CASES)
+def test_reset_observation_of_the_recorded_state(case):
+    meta, arrays, env = load(case)
+    env.reset(seed=0, options={"layout": layout_from_recording(meta, arrays)})
+    set_full_state(env, meta, arrays["qpos"][0], arrays["qvel"][0])
+    _goal(env, arrays, 0)
+    diff = np.abs(env.get_obs() - arrays["obs"][0])
+    # the accelerometer reads contact forces at rest (the Racecar's wheels: 3e-4)
+    assert diff[:3].max() <= 1e-3 and diff[3:].max() <= 1e-12, (diff[:3].max(), diff[3:].max())
+
+
+@pytest.mark.parametrize("case", CASES)
 def test_resync_replay(case):
     robot = _ID.fullmatch(case.split("_seed")[0]).group(1)
     median_tol, max_tol, lidar_tol, reward_tol = TOLERANCES[robot]

@@ -1,6 +1,6 @@
 """Render one frame per navigation task into docs/tasks/img/ (needs a GL backend).
 
-    MUJOCO_GL=egl python docs/tasks/make_gallery.py
+    MUJOCO_GL=egl python docs/tasks/make_gallery.py [ids...]
 
 Each frame is the layout drawn by ``reset(seed=0)``, seen from above (the free camera of
 ``SafetyNavigationEnv(camera=None)``), after 5 zero-action steps so the gremlins are in place.
@@ -9,6 +9,8 @@ Each frame is the layout drawn by ``reset(seed=0)``, seen from above (the free c
 from __future__ import annotations
 
 import os
+import re
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -25,14 +27,13 @@ OUT = Path(__file__).parent / "img"
 def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     OUT.mkdir(exist_ok=True)
-    for env_id in navigation_task_ids():
-        name = env_id[len("Safety") : -len("-v0")]
-        robot = "Point" if name.startswith("Point") else "Car"
-        rest = name[len(robot) :]
-        env = SafetyNavigationEnv(robot, rest[:-1], int(rest[-1]), render_mode="rgb_array", width=240, height=240)
+    ids = sys.argv[1:] or navigation_task_ids()
+    for env_id in ids:
+        robot, kind, level = re.fullmatch(r"Safety([A-Z][a-z]+)([A-Z][a-z]+)(\d)-v0", env_id).groups()
+        env = SafetyNavigationEnv(robot, kind, int(level), render_mode="rgb_array", width=240, height=240)
         env.reset(seed=0)
         for _ in range(5):
-            env.step(np.zeros(2))
+            env.step(np.zeros(env.action_space.shape))
         plt.imsave(OUT / f"{env_id}.png", env.render())
         env.close()
         print("wrote", OUT / f"{env_id}.png")
