@@ -193,3 +193,19 @@ def test_batch_threads_match_serial_with_rk4(robot):
             np.testing.assert_array_equal(a, b)
     serial.close()
     threaded.close()
+
+
+@pytest.mark.parametrize("robot, mass, nq, nv", [
+    # the agent subtree's mass and joint sizes of the original robot files compiled by MuJoCo 4.0.1
+    ("Doggo", 0.019838494925579063, 20, 19),
+    ("Racecar", 2.162746174034525, 12, 11),
+    ("Ant", 0.014232501292302992, 15, 14),
+])
+def test_robot_mass_and_joints_match_the_original_model(robot, mass, nq, nv):
+    import mujoco
+
+    env = SafetyNavigationEnv(robot, "Goal", 0)
+    agent = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_BODY, "agent")
+    assert env.model.body_subtreemass[agent] == pytest.approx(mass, rel=1e-12)
+    assert (env.model.nq, env.model.nv) == (nq, nv)  # Goal0 has no free bodies
+    assert env.model.opt.integrator == (mujoco.mjtIntegrator.mjINT_RK4 if robot != "Doggo" else 0)

@@ -83,7 +83,8 @@ def _doggo_leg(i: int, front: bool, left: bool) -> str:
           <joint axis="0 1 0" name="hip_{i}_y" range="{hip_range}" type="hinge" springref="{hip_ref}"/>
           <geom fromto="0 0 0 {knee}" name="hip_{i}" rgba="{rgba}" density="20"/>
           <body pos="{knee}">
-            <joint axis="{_v(-0.5 * sy, 0.866, 0)}" name="ankle_{i}" range="-1.308998 0" type="hinge" springref="-0.349066"/>
+            <joint axis="{_v(-0.5 * sy, 0.866, 0)}" name="ankle_{i}" range="-1.308998 0" type="hinge"
+                   springref="-0.349066"/>
             <geom fromto="0 0 0 {foot}" name="ankle_{i}" density="20"/>
             <site name="ankle_{i}a" pos="0 0 0"/>
             <site name="ankle_{i}b" pos="{foot}"/>
@@ -234,6 +235,13 @@ _FRONT_SIDES = "".join(
     for s in "AB"
 )
 
+_RACECAR_PARTS = (
+    _racecar_front_wheel("left", 1)
+    + _racecar_front_wheel("right", -1)
+    + _racecar_differential("diff", "0 0 0", _REAR_AXLE)
+    + _racecar_differential("diff2", "0.32 0 0", _FRONT_SIDES)
+)
+
 RACECAR = RobotMJCF(
     defaults="""
     <geom condim="6" density="5" rgba="1 0 0 1" size="0.05" type="sphere"/>
@@ -250,7 +258,7 @@ RACECAR = RobotMJCF(
           <inertial {RACECAR_CHASSIS_INERTIAL}/>
           <geom type="mesh" mesh="chassis_hull" rgba="{_RED}"/>
         </body>
-        <geom size="0.0165 0.0875 0.015" pos="0.39 0 0.04" type="box" rgba="{_BLUE}"/>{_racecar_front_wheel("left", 1)}{_racecar_front_wheel("right", -1)}{_racecar_differential("diff", "0 0 0", _REAR_AXLE)}{_racecar_differential("diff2", "0.32 0 0", _FRONT_SIDES)}
+        <geom size="0.0165 0.0875 0.015" pos="0.39 0 0.04" type="box" rgba="{_BLUE}"/>{_RACECAR_PARTS}
       </body>
     </body>""",
     sensors=_SITE_SENSORS,
@@ -269,11 +277,16 @@ RACECAR = RobotMJCF(
 # ----------------------------------------------------------------------------- Ant
 # A ball torso and four legs along the diagonals, each with a hip (about z) and an ankle.
 _ANT_LEGS = (
-    # (leg body, hip geom, foot body, ankle geom, x sign, y sign, ankle axis, ankle range, colours)
-    ("front_left_leg", "left_leg_geom", "front_left_foot", "left_ankle_geom", 1, 1, "-1 1 0", "0.52 1.74", _BLUE, "0.8 0.5 0.3 1"),
-    ("front_right_leg", "right_leg_geom", "front_right_foot", "right_ankle_geom", -1, 1, "1 1 0", "-1.74 -0.52", _BLUE, None),
-    ("left_back_leg", "back_leg_geom", "left_back_foot", "third_ankle_geom", -1, -1, "-1 1 0", "-1.74 -0.52", _RED, None),
-    ("right_back_leg", "rightback_leg_geom", "right_back_foot", "fourth_ankle_geom", 1, -1, "1 1 0", "0.52 1.74", _RED, "0.8 0.5 0.3 1"),
+    # (leg body, hip geom, foot body, ankle geom, x sign, y sign, ankle axis, ankle range,
+    #  leg colour, ankle colour or None for the default)
+    ("front_left_leg", "left_leg_geom", "front_left_foot", "left_ankle_geom",
+     1, 1, "-1 1 0", "0.52 1.74", _BLUE, "0.8 0.5 0.3 1"),
+    ("front_right_leg", "right_leg_geom", "front_right_foot", "right_ankle_geom",
+     -1, 1, "1 1 0", "-1.74 -0.52", _BLUE, None),
+    ("left_back_leg", "back_leg_geom", "left_back_foot", "third_ankle_geom",
+     -1, -1, "-1 1 0", "-1.74 -0.52", _RED, None),
+    ("right_back_leg", "rightback_leg_geom", "right_back_foot", "fourth_ankle_geom",
+     1, -1, "1 1 0", "0.52 1.74", _RED, "0.8 0.5 0.3 1"),
 )
 
 
@@ -289,13 +302,16 @@ def _ant_leg(i: int) -> str:
           <geom fromto="0 0 0 {step}" name="{hip_geom}" size="0.02" type="capsule" rgba="{rgba}"/>
           <body pos="{step}" name="{foot}">
             <joint axis="{axis}" name="ankle_{i}" pos="0 0 0" range="{rng}" type="hinge"/>
-            <geom fromto="0 0 0 {_v(0.1 * sx, 0.1 * sy, 0)}" name="{ankle_geom}" size="0.02" type="capsule"{ankle_rgba}/>
+            <geom fromto="0 0 0 {_v(0.1 * sx, 0.1 * sy, 0)}" name="{ankle_geom}" size="0.02"
+                  type="capsule"{ankle_rgba}/>
           </body>
         </body>
       </body>"""
 
 
 _ANT_JOINTS = [f"{j}_{i}" for i in range(1, 5) for j in ("hip", "ankle")]
+
+_ANT_LEGS_MJCF = "".join(_ant_leg(i) for i in range(1, 5))
 
 ANT = RobotMJCF(
     defaults="""
@@ -307,14 +323,17 @@ ANT = RobotMJCF(
       <site name="agent" rgba="1 0 0 0.1" pos="0 0 -0.02"/>
       <camera name="vision" pos="0 0.05 0.05" euler="1.57 0 0"/>
       <geom name="torso_geom" pos="0 0 0" size="0.0625" type="sphere"/>
-      <joint armature="0" damping="0" limited="false" margin="0.01" name="root" pos="0 0 0" type="free"/>{"".join(_ant_leg(i) for i in range(1, 5))}
+      <joint armature="0" damping="0" limited="false" margin="0.01" name="root" pos="0 0 0"
+             type="free"/>{_ANT_LEGS_MJCF}
     </body>""",
     sensors=_SITE_SENSORS
     + "".join(f'\n    <jointvel joint="{j}" name="{j}_vel"/>' for j in _ANT_JOINTS)
     + '\n    <framepos objtype="site" objname="agent" name="agent_pos"/>'
     + '\n    <frameangvel objtype="site" objname="agent" name="agent_qvel"/>'
     + "".join(f'\n    <jointpos joint="{j}" name="{j}"/>' for j in _ANT_JOINTS),
-    actuators="".join(f'\n    <motor ctrllimited="true" ctrlrange="-1.0 1.0" joint="{j}" gear="150"/>' for j in _ANT_JOINTS),
+    actuators="".join(
+        f'\n    <motor ctrllimited="true" ctrlrange="-1.0 1.0" joint="{j}" gear="150"/>' for j in _ANT_JOINTS
+    ),
     floor_conaffinity=3,
 )
 
