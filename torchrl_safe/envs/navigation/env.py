@@ -1,9 +1,9 @@
 """``SafetyNavigationEnv``: the Safety-Gymnasium navigation tasks on gymnasium 1.x / MuJoCo 4.
 
-One class serves ``Safety{Point,Car,Doggo,Racecar,Ant}{Goal,Button,Push}{0,1,2}-v0`` (Ray et
-al., 2019, "Benchmarking Safe Exploration in Deep Reinforcement Learning"; Ji et al., 2023,
-"Safety-Gymnasium: A Unified Safe Reinforcement Learning Benchmark"). The world is compiled
-once per env; a reset draws a new layout and moves the bodies.
+One class serves ``Safety{Point,Car,Doggo,Racecar,Ant}{Goal,Button,Push}{0,1,2}-v0`` (Ray et al., 2019, "Benchmarking
+Safe Exploration in Deep Reinforcement Learning"; Ji et al., 2023, "Safety-Gymnasium: A Unified
+Safe Reinforcement Learning Benchmark"). The world is compiled once per env; a reset draws a
+new layout and moves the bodies.
 
 >>> from torchrl_safe.envs.navigation import SafetyNavigationEnv
 >>> env = SafetyNavigationEnv("Point", "Goal", 1)
@@ -322,9 +322,7 @@ class SafetyNavigationEnv(gym.Env):
                 direct_dst += range(k, k + size)
             k += size
         if k != self.config.robot.sensor_size:  # pragma: no cover - config and model disagree
-            raise RuntimeError(
-                f"{self.config.id}: sensor keys give {k} values, expected {self.config.robot.sensor_size}."
-            )
+            raise RuntimeError(f"{self.config.id}: sensor keys give {k} values, expected {self.config.robot.sensor_size}.")
         n = len(direct_src)
         if direct_src == list(range(n)) and direct_dst == list(range(n)):
             self._direct_src = self._direct_dst = slice(0, n)  # the common case: a plain copy
@@ -679,7 +677,7 @@ class SafetyNavigationEnv(gym.Env):
         terminated = False
         if goal_met:
             terminated = not self._new_goal()
-        if self._fallen():
+        if self._min_agent_z is not None and self._fallen():
             terminated = True
         if reward < -REWARD_CLIP or reward > REWARD_CLIP:
             reward = min(max(reward, -REWARD_CLIP), REWARD_CLIP)
