@@ -1,4 +1,4 @@
-"""The packed PPO update: PackedMLPs, PackedAdam and the updater's packed step, against autograd and torch.optim."""
+"""The fused PPO update: PackedMLPs, PackedAdam and FusedPPOUpdater, against autograd, torch.optim and PPOUpdater."""
 
 import copy
 
@@ -9,8 +9,9 @@ from torchrl.modules import MLP
 
 from toy_tasks import register_toy_task
 from torchrl_safe.recipes import OnPolicyRun, TrainConfig
-from torchrl_safe.recipes.packed_adam import PackedAdam
-from torchrl_safe.recipes.packed_mlp import PackedMLPs
+from torchrl_safe.recipes.feedback import ConstraintFeedback
+from torchrl_safe.recipes.fused import FusedPPOUpdater, PackedAdam, PackedMLPs
+from torchrl_safe.recipes.updaters import PPOUpdater
 
 TOY = register_toy_task()
 
@@ -161,16 +162,21 @@ def tiny(**kw):
     return TrainConfig(**base)
 
 
+def feedback(lam):
+    lam = torch.as_tensor(lam, dtype=torch.float32).reshape(-1)
+    return ConstraintFeedback.of(torch.zeros_like(lam), torch.zeros_like(lam), lam, 0)
+
+
 @pytest.mark.parametrize("surrogate, normalization", [("mixed", "sum"), ("pessimistic", "sum"), ("mixed", "none"),
                                                       ("pessimistic", "diff")])
-def test_packed_update_equals_the_loss_module_update(tmp_path, surrogate, normalization):
+def test_fused_update_equals_the_loss_module_update(tmp_path, surrogate, normalization):
     """A whole epoch's update (several passes, clipped and unclipped ratios, both advantage signs)."""
     cfgs = [tiny(cost_surrogate=surrogate, penalty_normalization=normalization, fused_update=f) for f in (True, False)]
-    runs = [OnPolicyRun(cfg, tmp_path / str(cfg.fused_update), progress=False) for cfg in cfgs]
-    assert runs[0].updater.fused and not runs[1].updater.fused
+    runs = [OnPolicyRun(cfg, tmp_path / str(cfg.fused_update), progress=False).parts for cfg in cfgs]
+    assert type(runs[0].updater) is FusedPPOUpdater and type(runs[1].updater) is PPOUpdater
     with torch.no_grad():
         batch = runs[0].env.rollout(60, runs[0].rollout_policy)
-        for p in runs[0].actor.parameters():  # move the policy: ratios differ from 1, some are clipped
+        for p in runs[0].nets.actor.parameters():  # move the policy: ratios differ from 1, some are clipped
             p.add_(0.3 * torch.randn_like(p))
     runs[1].loss.load_state_dict(runs[0].loss.state_dict())
     runs[0].loss.compute_advantage(batch)
@@ -179,64 +185,68 @@ def test_packed_update_equals_the_loss_module_update(tmp_path, surrogate, normal
     batch.set("cost_advantage", torch.randn(batch["cost_advantage"].shape, generator=g))
     metrics = []
     for run in runs:
-        run.loss.set_multiplier(torch.tensor([0.7]))
         run.updater.target_kl = None
         torch.manual_seed(11)  # the same minibatch permutations
-        metrics.append(run.updater.update(batch.clone()))
+        metrics.append(run.updater.update(batch.clone(), feedback([0.7])))
+        assert run.loss.lagrange_multiplier.tolist() == pytest.approx([0.7])
     for a, b in zip(runs[0].loss.parameters(), runs[1].loss.parameters(), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
-    for key in ("loss_objective", "loss_critic", "loss_cost_critic", "clip_fraction", "kl", "gradient_steps"):
+    assert set(metrics[0]) == set(metrics[1]), "both paths log the same metric names"
+    for key in metrics[1]:
         assert metrics[0][key] == pytest.approx(metrics[1][key], rel=1e-4, abs=1e-7), key
     assert 0 < metrics[0]["clip_fraction"] < 1
 
 
-def test_packed_update_is_used_only_where_it_is_the_same_math(tmp_path):
-    assert OnPolicyRun(tiny(), tmp_path / "default", progress=False).updater.fused
-    for name, kw in [("ent", dict(entropy_coef=0.01)), ("ip3o", dict(algo="ip3o")), ("off", dict(fused_update=False)),
+def test_fused_update_is_used_only_where_it_is_the_same_math(tmp_path):
+    assert type(OnPolicyRun(tiny(), tmp_path / "default", progress=False).parts.updater) is FusedPPOUpdater
+    for name, kw in [("ent", dict(entropy_coeff=0.01)), ("ip3o", dict(algo="ip3o")), ("off", dict(fused_update=False)),
                      ("compiled", dict(compile=True))]:
-        assert not OnPolicyRun(tiny(**kw), tmp_path / name, progress=False).updater.fused, name
+        assert type(OnPolicyRun(tiny(**kw), tmp_path / name, progress=False).parts.updater) is PPOUpdater, name
 
 
-def test_resume_continues_the_packed_optimiser_exactly(tmp_path):
+def test_resume_continues_the_fused_optimiser_exactly(tmp_path):
     first = OnPolicyRun(tiny(total_steps=400), tmp_path / "run", progress=False)
     first.train()  # two epochs, checkpointed
-    resumed = OnPolicyRun(first.cfg, tmp_path / "run", resume=True, progress=False)
+    resumed = OnPolicyRun.resume(tmp_path / "run", progress=False)
+    a, b = first.parts, resumed.parts
     with torch.no_grad():
-        batch = first.env.rollout(50, first.rollout_policy)
-    first.loss.compute_advantage(batch)
-    for run in (first, resumed):  # the same next update from the live run and from the checkpoint
+        batch = a.env.rollout(50, a.rollout_policy)
+    a.loss.compute_advantage(batch)
+    for run in (a, b):  # the same next update from the live run and from the checkpoint
         torch.manual_seed(5)
-        run.updater.update(batch.clone())
-    assert resumed.updater._adam.steps == first.updater._adam.steps > 12
-    for a, b in zip(first.loss.parameters(), resumed.loss.parameters(), strict=True):
-        assert torch.equal(a, b)
-    ours, theirs = resumed.optimizer.state_dict()["state"], first.optimizer.state_dict()["state"]
+        run.updater.update(batch.clone(), feedback([0.3]))
+    assert b.updater.adam.steps == a.updater.adam.steps > 12
+    for x, y in zip(a.loss.parameters(), b.loss.parameters(), strict=True):
+        assert torch.equal(x, y)
+    ours, theirs = b.optimizer.state_dict()["state"], a.optimizer.state_dict()["state"]
     for idx in theirs:
         assert torch.equal(ours[idx]["exp_avg_sq"], theirs[idx]["exp_avg_sq"])
 
 
-def test_packed_update_with_several_constraints_and_learning_rates():
+def test_fused_update_with_several_constraints_and_learning_rates():
     from tensordict import TensorDict
 
     from torchrl_safe.objectives import ClipPPOLagLoss
-    from torchrl_safe.recipes.algorithms import recipe_loss_kwargs
+    from torchrl_safe.recipes.algorithms.ppo import set_multiplier, shared_loss_kwargs
     from torchrl_safe.recipes.models import make_actor, make_critic
-    from torchrl_safe.recipes.updaters import PPOUpdater
 
     def build(fused):
         torch.manual_seed(0)
         actor = make_actor(4, 2, (8, 8))
         critic, cost_critic = make_critic(4, (8, 8)), make_critic(4, (8, 8), out_key="cost_value", num_outputs=2)
-        loss = ClipPPOLagLoss(actor, critic, cost_critic, num_constraints=2, **recipe_loss_kwargs(TrainConfig()))
-        loss.set_multiplier(torch.tensor([0.5, 2.0]))
+        loss = ClipPPOLagLoss(actor, critic, cost_critic, num_constraints=2, **shared_loss_kwargs(TrainConfig()))
         opt = torch.optim.Adam([{"params": actor.parameters(), "lr": 3e-3},
                                 {"params": [*critic.parameters(), *cost_critic.parameters()], "lr": 1e-3}])
-        groups = [list(actor.parameters()), list(critic.parameters()), list(cost_critic.parameters())]
-        return loss, PPOUpdater(loss, actor.module[0], opt, groups, update_iters=3, minibatch_size=16,
-                                target_kl=None, max_grad_norm=0.5, fused=fused)
+        kwargs = dict(clip_groups=[list(actor.parameters()), list(critic.parameters()),
+                                   list(cost_critic.parameters())],
+                      update_iters=3, minibatch_size=16, target_kl=None, max_grad_norm=0.5,
+                      apply_feedback=set_multiplier(loss))
+        if fused:
+            return loss, FusedPPOUpdater.build(loss, actor.module[0], opt, **kwargs)
+        return loss, PPOUpdater(loss, actor.module[0], opt, **kwargs)
 
     (loss_a, packed), (loss_b, reference) = build(True), build(False)
-    assert packed.fused and not reference.fused
+    assert packed is not None
     g = torch.Generator().manual_seed(1)
     with torch.no_grad():
         batch = loss_a.actor_network(TensorDict({"observation": torch.randn(50, 4, generator=g)}, [50]))
@@ -248,7 +258,7 @@ def test_packed_update_with_several_constraints_and_learning_rates():
             for p in loss.actor_network.parameters():
                 p.add_(0.3 * torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
         torch.manual_seed(2)
-        metrics = updater.update(batch.clone())
+        metrics = updater.update(batch.clone(), feedback([0.5, 2.0]))
     for a, b in zip(loss_a.parameters(), loss_b.parameters(), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
     assert metrics["gradient_steps"] == 12

@@ -11,8 +11,8 @@ from toy_tasks import register_toy_task
 from torchrl_safe.objectives import CELUPenaltyLoss
 from torchrl_safe.recipes import ALGORITHMS, PRESETS, OnPolicyRun, TrainConfig
 from torchrl_safe.recipes.checkpoint import load_checkpoint
-from torchrl_safe.recipes.cli import _configure_train, config_from_args
-from torchrl_safe.recipes.on_policy import CHECKPOINT
+from torchrl_safe.cli.train import _configure_train, config_from_args
+from torchrl_safe.recipes.loop import CHECKPOINT
 
 torch.set_num_threads(1)
 TOY = register_toy_task()
@@ -28,19 +28,20 @@ def tiny(**kw):
 @pytest.mark.parametrize("algo,penalty", [("ip3o", "celu"), ("p3o", "relu")])
 def test_tiny_run_hands_episode_cost_to_the_loss(algo, penalty, tmp_path):
     run = OnPolicyRun(tiny(algo=algo, celu_alpha=1.5, penalty_eta=3.0), tmp_path, progress=False)
-    assert isinstance(run.loss, CELUPenaltyLoss) and run.loss.penalty == penalty
-    assert run.loss.alpha == 1.5 and float(run.loss.eta) == 3.0 and run.loss.cost_limit.tolist() == [2.0]
+    loss = run.parts.loss
+    assert isinstance(loss, CELUPenaltyLoss) and loss.penalty == penalty
+    assert loss.alpha == 1.5 and float(loss.eta) == 3.0 and loss.cost_limit.tolist() == [2.0]
     history = run.train()
     assert len(history) == 3
     for m in history:
-        assert {"loss_penalty", "penalty_start", "cost_surrogate", "penalty_slope", "loss_objective"} <= set(m)
+        assert {"loss_penalty", "penalty_start", "loss_objective", "loss_cost_critic"} <= set(m)
         assert m["lagrange_multiplier"] == 0.0
         assert all(math.isfinite(m[k]) for k in ("loss_penalty", "penalty_start", "loss_objective"))
         # the hook gave the loss this epoch's J_C: the penalty at the start of the update is eta * f(J_C - d)
         gap = torch.tensor(m["episode_cost_estimate"] - 2.0)
         f = F.celu(gap, 1.5) if penalty == "celu" else F.relu(gap)
         assert m["penalty_start"] == pytest.approx(3.0 * float(f), rel=1e-5, abs=1e-6)
-    assert float(run.loss.episode_cost) == pytest.approx(history[-1]["episode_cost_estimate"])
+    assert float(loss.episode_cost) == pytest.approx(history[-1]["episode_cost_estimate"])
     # J_C is saved with the loss, so a resumed run continues with it
     state = load_checkpoint(tmp_path / CHECKPOINT)
     assert float(state["loss"]["episode_cost"]) == pytest.approx(history[-1]["episode_cost_estimate"])
@@ -48,7 +49,7 @@ def test_tiny_run_hands_episode_cost_to_the_loss(algo, penalty, tmp_path):
 
 def test_registry_and_preset():
     assert {"ip3o", "p3o"} <= set(ALGORITHMS)
-    assert ALGORITHMS["ip3o"].multiplier == "none" and ALGORITHMS["ip3o"].before_update is not None
+    assert ALGORITHMS["ip3o"].multiplier == "none" and ALGORITHMS["p3o"].tags == ("penalty",)
     assert PRESETS["ip3o"] == {"steps_per_epoch": 5000, "update_iters": 10, "minibatch_size": 64,
                                "penalty_eta": 20.0}
     cfg = TrainConfig(algo="ip3o", **PRESETS["ip3o"])
@@ -62,16 +63,28 @@ def test_cli_flags_reach_the_loss(tmp_path):
     args = parser.parse_args(["--algo", "ip3o", "--env", TOY, "--preset", "ip3o", "--out", str(tmp_path),
                               "--set", "celu_alpha=2.5", "--set", "penalty_cut_h=0.4",
                               "--set", "penalty_clip_ratio=true", "--set", "penalty_horizon_factor=true"])
-    cfg = config_from_args(args)
+    cfg, notes = config_from_args(args)
     assert (cfg.steps_per_epoch, cfg.update_iters, cfg.minibatch_size) == (5000, 10, 64)
+    assert cfg.total_steps == 1_000_000 and notes == []
     run = OnPolicyRun(cfg, tmp_path, progress=False)
-    loss = run.loss
+    loss = run.parts.loss
     assert (loss.alpha, loss.cut_h, loss.clip_cost_ratio, loss.horizon_factor) == (2.5, 0.4, True, True)
 
 
 @pytest.mark.parametrize("kw,match", [(dict(algo="p3o", penalty_cut_h=0.5), "ReLU has none"),
-                                      (dict(algo="ip3o", celu_alpha=0.0), "alpha must be"),
-                                      (dict(algo="ip3o", penalty_eta=-1.0), "eta must be")])
+                                      (dict(algo="ip3o", celu_alpha=0.0), "celu_alpha must be"),
+                                      (dict(algo="ip3o", penalty_eta=-1.0), "penalty_eta must be")])
 def test_invalid_penalty_settings_raise(kw, match, tmp_path):
     with pytest.raises(ValueError, match=match):
         OnPolicyRun(tiny(**kw), tmp_path, progress=False)
+
+
+def test_an_epoch_where_no_episode_ends(tmp_path):
+    # 100-step epochs of 2 envs: 50 steps each, no 1000-step episode ends; the loss's own J_C output
+    # (`episode_cost`) is not mistaken for the episode statistic
+    cfg = TrainConfig(algo="ip3o", env="SafetySwimmerVelocity-v1", total_steps=200, steps_per_epoch=100,
+                      num_envs=2, update_iters=1, minibatch_size=50, hidden_sizes=(8,))
+    history = OnPolicyRun(cfg, tmp_path, progress=False).train()
+    assert [m["episodes"] for m in history] == [0, 0]
+    assert all("episode_reward" not in m and "episode_cost" not in m for m in history)
+    assert all(math.isfinite(m["episode_cost_estimate"]) for m in history)

@@ -1,11 +1,6 @@
-"""The training recipe: configuration, seeded reproducibility, kill and resume, evaluate, plot."""
+"""The training recipe: configuration, seeded reproducibility, evaluate, plot (resume: test_recipe_trust.py)."""
 
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -15,7 +10,8 @@ from toy_tasks import register_toy_task
 from torchrl_safe.cli import main
 from torchrl_safe.recipes import OnPolicyRun, TrainConfig
 from torchrl_safe.recipes.checkpoint import load_checkpoint
-from torchrl_safe.recipes.on_policy import CHECKPOINT, evaluate_policy
+from torchrl_safe.recipes.evaluate import evaluate_checkpoint
+from torchrl_safe.recipes.loop import CHECKPOINT
 from torchrl_safe.record.plot import aggregate, read_scalars
 
 TOY = register_toy_task()
@@ -30,14 +26,23 @@ def tiny(**kw):
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"algo": "sac"}, "algo"), ({"cost_limit": -1.0}, "cost_limit"), ({"cost_limit": float("nan")}, "cost_limit"),
+    [({"cost_limit": -1.0}, "cost_limit"), ({"cost_limit": float("nan")}, "cost_limit"),
      ({"steps_per_epoch": 100, "num_envs": 3}, "multiple"), ({"target_kl": 0.0}, "target_kl"),
      ({"minibatch_size": 10_000}, "minibatch_size"), ({"gamma": 1.5}, "gamma"), ({"logger": "excel"}, "logger"),
-     ({"critic_l2_coef": -1.0}, "critic_l2_coef")],
+     ({"critic_l2_coeff": -1.0}, "critic_l2_coeff"), ({"init_log_std": float("nan")}, "init_log_std"),
+     ({"trust_region_kl": -1.0}, "trust_region_kl"), ({"lambda_max": -1.0}, "lambda_max"),
+     ({"device": "bogus"}, "device"), ({"eval_episodes": -1}, "eval_episodes"),
+     ({"pid_kp": "abc"}, "pid_kp"), ({"total_steps": 900}, "multiple of steps_per_epoch")],
 )
 def test_config_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):
         tiny(**kwargs)
+
+
+def test_an_unknown_algorithm_is_refused_by_the_build(tmp_path):
+    with pytest.raises(ValueError, match="algo must be one of"):
+        OnPolicyRun(tiny(algo="sac"), tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists(), "a start that fails leaves no run directory"
 
 
 def test_config_defaults_are_omnisafe_and_round_trip(tmp_path):
@@ -66,45 +71,6 @@ def test_pid_and_unconstrained_multipliers(tmp_path):
     assert history[-1]["lagrange_multiplier"] > history[0]["lagrange_multiplier"] > 0
 
 
-def test_kill_and_resume_loses_no_training_state(tmp_path):
-    run_dir = tmp_path / "run"
-    cmd = [sys.executable, "-c",
-           "import sys; sys.path.insert(0, %r); import toy_tasks; toy_tasks.register_toy_task(); "
-           "from torchrl_safe.cli import main; sys.exit(main(sys.argv[1:]))" % str(Path(__file__).parent),
-           "train", "--env", TOY, "--algo", "ppo_pid", "--total-steps", "40000", "--steps-per-epoch", "200",
-           "--num-envs", "2", "--update-iters", "2", "--minibatch-size", "50", "--checkpoint-every", "1",
-           "--cost-limit", "1", "--set", "hidden_sizes=[8]", "--out", str(run_dir), "--no-progress", "--no-plot"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    ckpt = run_dir / CHECKPOINT
-    deadline = time.time() + 120
-    while time.time() < deadline and not (ckpt.exists() and load_checkpoint(ckpt)["epoch"] >= 2):
-        time.sleep(0.2)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    saved = load_checkpoint(ckpt)
-    assert 2 <= saved["epoch"] < 200, "the run should have been killed mid-way"
-
-    cfg = TrainConfig.load(run_dir / "config.json")
-    cfg.total_steps = (saved["epoch"] + 2) * cfg.steps_per_epoch
-    cfg.save(run_dir / "config.json")
-    resumed = OnPolicyRun(cfg, run_dir, resume=True, progress=False)
-    assert resumed.epoch == saved["epoch"] and resumed.env_steps == saved["env_steps"]
-    for name, value in saved["loss"].items():
-        assert torch.equal(resumed.loss.state_dict()[name], value), name
-    assert resumed.controller.state_dict().keys() == saved["controller"].keys()
-    for k, v in saved["controller"].items():
-        assert torch.equal(torch.as_tensor(resumed.controller.state_dict()[k]), torch.as_tensor(v)), k
-    opt = resumed.optimizer.state_dict()["state"]
-    for idx, st in saved["optimizer"]["state"].items():
-        assert torch.equal(opt[idx]["exp_avg"], st["exp_avg"])
-    assert saved["env_transform"], "the observation normaliser's statistics are saved"
-    torch.testing.assert_close(resumed.env.transform.state_dict(), saved["env_transform"], rtol=0, atol=0)
-    history = resumed.train()
-    assert [m["epoch"] for m in history] == list(range(1, saved["epoch"] + 3))
-    steps = sorted(read_scalars(run_dir)["lagrange_multiplier"])
-    assert steps == [200 * (k + 1) for k in range(saved["epoch"] + 2)]
-
-
 def test_cli_train_evaluate_plot(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["train", "--env", TOY, "--algo", "ppo_lag", "--total-steps", "400", "--steps-per-epoch", "200",
@@ -121,8 +87,8 @@ def test_cli_train_evaluate_plot(tmp_path, capsys):
     text = capsys.readouterr().out
     assert text.count("length 10\n") == 3 and "mean over 2" in text
     # deterministic evaluation is repeatable
-    a = evaluate_policy(out / CHECKPOINT, episodes=1)
-    b = evaluate_policy(out / CHECKPOINT, episodes=1)
+    a = evaluate_checkpoint(out / CHECKPOINT, episodes=1)
+    b = evaluate_checkpoint(out / CHECKPOINT, episodes=1)
     assert a["episodes"] == b["episodes"]
     assert main(["plot", str(out), str(out), "--out", str(tmp_path / "p.png")]) == 0
     assert (tmp_path / "p.png").stat().st_size > 5000
@@ -138,20 +104,21 @@ def test_aggregate_mean_and_standard_error():
 def test_compiled_gradient_step_matches_eager(tmp_path):
     torch.manual_seed(0)
     runs = [OnPolicyRun(tiny(compile=c, seed=5), tmp_path / f"c{c}", progress=False) for c in (False, True)]
-    runs[1].loss.load_state_dict(runs[0].loss.state_dict())
-    assert hasattr(runs[1].updater._loss_and_backward, "_torchdynamo_orig_callable")  # compiled
-    assert not hasattr(runs[0].updater._loss_and_backward, "_torchdynamo_orig_callable")
+    parts = [run.parts for run in runs]
+    parts[1].loss.load_state_dict(parts[0].loss.state_dict())
+    assert hasattr(parts[1].updater._loss_and_backward, "_torchdynamo_orig_callable")  # compiled
+    assert not hasattr(parts[0].updater._loss_and_backward, "_torchdynamo_orig_callable")
     with torch.no_grad():
-        batch = runs[0].env.rollout(20, runs[0].rollout_policy)
+        batch = parts[0].env.rollout(20, parts[0].rollout_policy)
     outs = []
-    for run in runs:
+    for run in parts:
         data = batch.clone()
         run.loss.compute_advantage(data)
         run.optimizer.zero_grad()
         outs.append(run.updater._loss_and_backward(data))
     for key in ("loss_objective", "loss_critic", "loss_cost_critic"):
         torch.testing.assert_close(outs[0][key], outs[1][key], rtol=1e-5, atol=1e-6)
-    for p_eager, p_comp in zip(runs[0].loss.parameters(), runs[1].loss.parameters()):
+    for p_eager, p_comp in zip(parts[0].loss.parameters(), parts[1].loss.parameters()):
         if p_eager.grad is not None:
             torch.testing.assert_close(p_eager.grad, p_comp.grad, rtol=1e-4, atol=1e-6)
 

@@ -1,8 +1,9 @@
 """The Sauté and Simmer recipes: ppo_saute, ppo_simmer, ppo_lag_simmer through OnPolicyRun on the toy task."""
 
 import dataclasses
-import importlib
 import json
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -11,10 +12,14 @@ from toy_tasks import EPISODE_LENGTH, register_toy_task
 from torchrl_safe.cli import main
 from torchrl_safe.envs import SauteStateAugmentation
 from torchrl_safe.envs.transforms.saute import saute_normaliser
-from torchrl_safe.recipes import OnPolicyRun, TrainConfig
-from torchrl_safe.recipes import saute_algorithms as sa
-from torchrl_safe.recipes.algorithms import ALGORITHMS, Algorithm, register_algorithm
-from torchrl_safe.recipes.on_policy import CHECKPOINT, episode_statistics, evaluate_policy, make_training_env
+from torchrl_safe.recipes import Algorithm, EpochHook, OnPolicyRun, TrainConfig
+from torchrl_safe.recipes.algorithms import saute as sa
+from torchrl_safe.recipes.algorithms.ppo import PPO, make_lagrangian_loss, make_ppo_updater
+from torchrl_safe.recipes.build import make_training_env
+from torchrl_safe.recipes.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from torchrl_safe.recipes.evaluate import evaluate_checkpoint
+from torchrl_safe.recipes.loop import CHECKPOINT, episode_statistics
+from torchrl_safe.recipes.registry import ALGORITHMS, get_algorithm, register_algorithm
 from torchrl_safe.simmer import OmniSafeSimmerController, SimmerPIController, staircase_schedule
 
 TOY = register_toy_task()
@@ -47,17 +52,22 @@ def test_registered_variants():
     assert ALGORITHMS["ppo_simmer"].tags == ("simmer",) and ALGORITHMS["ppo_saute"].tags == ("saute",)
     assert ALGORITHMS["ppo_lag_simmer"].make_loss is ALGORITHMS["ppo_lag"].make_loss
     with pytest.raises(ValueError, match="already"):
-        sa.saute_variant("ppo_saute", simmer=True)
-    with pytest.raises(KeyError, match="no_such"):
-        sa.saute_variant("no_such")
+        sa.saute_variant(ALGORITHMS["ppo_saute"], simmer=True)
 
 
 def test_variant_keeps_the_base_hooks_and_state(tmp_path):
     calls = []
 
-    class Counter:
+    class Counter(EpochHook):
+        name = "counter"
+
         def __init__(self):
             self.n = 0
+
+        def after_update(self, batch, feedback):
+            self.n += 1
+            calls.append(float(feedback.episode_cost.sum()))
+            return {"base_metric": 1.0}
 
         def state_dict(self):
             return {"n": self.n}
@@ -65,46 +75,35 @@ def test_variant_keeps_the_base_hooks_and_state(tmp_path):
         def load_state_dict(self, state):
             self.n = state["n"]
 
-    def after(run, jc):
-        run.extra_state["counter"].n += 1
-        calls.append(run.epoch)
-        return {"base_metric": 1.0}
-
-    base = register_algorithm(Algorithm("toy_base", "a base", after_update=after,
-                                        make_extra_state=lambda run: {"counter": Counter()}))
+    base = Algorithm("toy_base", "a base", make_lagrangian_loss, make_ppo_updater,
+                     make_hooks=lambda cfg, env, loss: [Counter()])
+    register_algorithm(base)
     try:
-        variant = sa.register_saute_variant(base, simmer=True)
+        variant = register_algorithm(sa.saute_variant(base, simmer=True))
         assert variant.name == "toy_base_simmer" and variant.make_loss is base.make_loss
         run = OnPolicyRun(tiny(algo="toy_base_simmer", total_steps=400, simmer_levels=[1.0, 2.0]),
                           tmp_path, progress=False)
-        assert set(run.extra_state) == {"counter", "simmer"}
+        assert [h.name for h in run.parts.hooks] == ["counter", "saute"]
         history = run.train()
-        assert calls == [1, 2] and run.extra_state["counter"].n == 2
+        assert calls == [m["episode_cost_estimate"] for m in history] and run.parts.hooks[0].n == 2
         assert all(m["base_metric"] == 1.0 and "simmer_budget" in m for m in history)
+        assert load_checkpoint(tmp_path / CHECKPOINT)["hooks"]["counter"] == {"n": 2}
     finally:
         ALGORITHMS.pop("toy_base", None)
         ALGORITHMS.pop("toy_base_simmer", None)
 
 
-def test_trust_region_variants_are_derived_when_trpo_is_registered():
-    snapshot = dict(ALGORITHMS)
-    register_algorithm(Algorithm("trpo", "TRPO stand-in"))
-    register_algorithm(Algorithm("trpo_lag", "TRPO-Lag stand-in", "lagrange"))
-    try:
-        importlib.reload(sa)
-        assert ALGORITHMS["trpo_saute"].multiplier == "none"
-        assert ALGORITHMS["trpo_simmer"].tags == ("simmer",)
-        assert ALGORITHMS["trpo_lag_simmer"].multiplier == "lagrange"
-        assert ALGORITHMS["trpo_lag_simmer"].description.startswith("TRPO-Lag stand-in")
-    finally:
-        ALGORITHMS.clear()
-        ALGORITHMS.update(snapshot)
+def test_the_trust_region_variants_do_not_depend_on_import_order():
+    code = ("from torchrl_safe.recipes.registry import ALGORITHMS; "
+            "print(sorted(n for n in ALGORITHMS if n.startswith('trpo_') and ('saute' in n or 'simmer' in n)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "['trpo_lag_simmer', 'trpo_saute', 'trpo_simmer']"
+    assert ALGORITHMS["trpo_lag_simmer"].multiplier == "lagrange"
+    assert ALGORITHMS["trpo_lag_simmer"].make_updater is ALGORITHMS["trpo_lag"].make_updater
 
 
 @pytest.mark.parametrize("algo", ["trpo_saute", "trpo_lag_simmer"])
 def test_trust_region_variants_run(algo, tmp_path):
-    if algo not in ALGORITHMS:
-        pytest.skip("the trust-region family is not registered")
     history = OnPolicyRun(tiny(algo=algo, total_steps=400, simmer_levels=[1.0, 2.0]), tmp_path,
                           progress=False).train()
     assert history[-1]["saute_budget"] > 0 and ("simmer_budget" in history[-1]) == algo.endswith("simmer")
@@ -113,7 +112,7 @@ def test_trust_region_variants_run(algo, tmp_path):
 # -- the env ------------------------------------------------------------------------------
 def test_training_env_appends_z_after_the_normaliser_and_keeps_the_raw_episode_reward():
     cfg = tiny()
-    env = make_training_env(cfg)
+    env = make_training_env(cfg, get_algorithm(cfg.algo))
     names = [type(t).__name__ for t in env.transform]
     assert names[-1] == "SauteStateAugmentation" and any("Norm" in n for n in names[:-1])
     saute = sa.find_saute_transform(env)
@@ -145,22 +144,26 @@ def test_training_env_appends_z_after_the_normaliser_and_keeps_the_raw_episode_r
     [({"cost_limit": 0.0}, "positive cost_limit"), ({"saute_gamma": 1.5}, "saute_gamma"),
      ({"algo": "ppo_simmer", "simmer_controller": "q"}, "simmer_controller"),
      ({"algo": "ppo_simmer", "simmer_controller": "omnisafe", "simmer_initial_budget": 3.0}, "exceed"),
-     ({"algo": "ppo_simmer", "simmer_levels": [1.0, -1.0]}, "simmer_levels")],
+     ({"algo": "ppo_simmer", "simmer_levels": [1.0, -1.0]}, "simmer_levels"),
+     ({"saute_gamma": 1e-4}, "saute_gamma 0.0001 overflows the safety state.*10-step.*saute_gamma >=")],
 )
 def test_errors(kwargs, match, tmp_path):
     with pytest.raises(ValueError, match=match):
-        OnPolicyRun(tiny(**kwargs), tmp_path, progress=False)
+        OnPolicyRun(tiny(**kwargs), tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
 
 
 # -- runs ---------------------------------------------------------------------------------
 def test_ppo_saute_run_logs_raw_reward_budget_and_z(tmp_path):
     run = OnPolicyRun(tiny(total_steps=400), tmp_path, progress=False)
-    linears = [m for m in run.actor.modules() if isinstance(m, torch.nn.Linear)]
+    linears = [m for m in run.parts.nets.actor.modules() if isinstance(m, torch.nn.Linear)]
     assert linears[0].in_features == 3  # obs 2 + z
+    batches, update = [], run.parts.updater.update
+    run.parts.updater.update = lambda batch, feedback: batches.append(batch) or update(batch, feedback)
     history = run.train()
     last = history[-1]
     assert last["saute_budget"] == LIMIT and last["safety_state_initial"] == 1.0
-    batch = run.batch
+    batch = batches[-1]
     nxt = batch["next"]
     # the logged episode reward is the raw reward summed per episode (episodes are the 10-step blocks)
     raw = nxt["reward_raw"].reshape(2, -1, EPISODE_LENGTH).sum(-1)
@@ -179,7 +182,7 @@ def test_ppo_simmer_budget_sequence_by_hand(tmp_path):
     cfg = tiny(algo="ppo_simmer", total_steps=1200, simmer_levels=levels, simmer_kp=0.5, simmer_ki=0.1,
                simmer_kaw=0.2, simmer_polyak=0.5)
     run = OnPolicyRun(cfg, tmp_path, progress=False)
-    saute = sa.find_saute_transform(run.env)
+    saute = sa.find_saute_transform(run.parts.env)
     assert float(saute.budget) == 1.0 and float(saute.initial_safety_state) == 0.5
     history = run.train()
     # the same controller fed the logged J_C
@@ -187,13 +190,11 @@ def test_ppo_simmer_budget_sequence_by_hand(tmp_path):
     budgets = [float(ref.update(m["episode_cost_estimate"])) for m in history]
     assert [m["simmer_budget"] for m in history] == pytest.approx(budgets, abs=1e-5)
     assert [m["simmer_reference"] for m in history] == [1.0, 1.0, 1.5, 1.5, 2.0, 2.0]
-    # the budget in force during each epoch is the previous update's, and episodes start at z0 = b / d,
-    # except the first of each sub-env: it was reset at the end of the previous epoch's collection
+    # the budget in force during each epoch is the previous update's, and every episode of the epoch
+    # (each epoch starts new ones) starts at z0 = b / d
     assert [m["saute_budget"] for m in history] == pytest.approx([1.0] + budgets[:-1], abs=1e-5)
-    z0 = [0.5] + [b / LIMIT for b in budgets]
-    per_env = 100 // EPISODE_LENGTH
-    expected = [0.5] + [(z0[k - 1] + (per_env - 1) * z0[k]) / per_env for k in range(1, len(history))]
-    assert [m["safety_state_initial"] for m in history] == pytest.approx(expected, abs=1e-5)
+    z0 = [0.5] + [b / LIMIT for b in budgets[:-1]]
+    assert [m["safety_state_initial"] for m in history] == pytest.approx(z0, abs=1e-5)
     assert float(saute.budget) == pytest.approx(budgets[-1], abs=1e-5)
 
 
@@ -208,7 +209,7 @@ def test_ppo_lag_simmer_with_the_omnisafe_controller(tmp_path):
     assert history[-1]["lagrange_multiplier"] > 0  # the toy's episode cost exceeds the limit
 
 
-def test_simmer_state_survives_checkpoint_and_resume(tmp_path):
+def test_simmer_state_survives_checkpoint_and_resume_exactly(tmp_path):
     cfg = tiny(algo="ppo_simmer", simmer_levels=[1.0, 2.0], simmer_ki=0.1, simmer_polyak=0.5)
     full = OnPolicyRun(cfg, tmp_path / "full", progress=False)
     full_history = full.train()
@@ -217,47 +218,39 @@ def test_simmer_state_survives_checkpoint_and_resume(tmp_path):
         pass
 
     killed = OnPolicyRun(cfg, tmp_path / "killed", progress=False)
-    update = killed.updater.update
+    update = killed.parts.updater.update
 
-    def update_until_epoch_3(batch):
-        if killed.epoch == 3:
+    def update_until_epoch_3(batch, feedback):
+        if killed.epoch == 2:
             raise Killed
-        return update(batch)
+        return update(batch, feedback)
 
-    killed.updater.update = update_until_epoch_3
+    killed.parts.updater.update = update_until_epoch_3
     with pytest.raises(Killed):
         killed.train()
-    saved = torch.load(tmp_path / "killed" / CHECKPOINT, weights_only=False)
-    assert saved["epoch"] == 2 and saved["extra"]["simmer"]["epoch"] == 2
-    resumed = OnPolicyRun(cfg, tmp_path / "killed", resume=True, progress=False)
-    controller = resumed.extra_state["simmer"]
+    saved = load_checkpoint(tmp_path / "killed" / CHECKPOINT)
+    assert saved["epoch"] == 2 and saved["hooks"]["saute"]["simmer"]["epoch"] == 2
+    resumed = OnPolicyRun.resume(tmp_path / "killed", progress=False)
+    controller = resumed.parts.hooks[-1].controller
     assert controller.epoch == 2 and float(controller.budget) == pytest.approx(full_history[1]["simmer_budget"])
-    assert float(sa.find_saute_transform(resumed.env).budget) == pytest.approx(full_history[1]["simmer_budget"])
+    assert float(sa.find_saute_transform(resumed.parts.env).budget) == pytest.approx(full_history[1]["simmer_budget"])
     history = resumed.train()
-    keys = ["saute_budget", "simmer_budget", "episode_cost_estimate", "episode_reward", "loss_objective"]
-    assert [[m[k] for k in keys] for m in history[:2]] == [[m[k] for k in keys] for m in full_history[:2]]
-    assert [m["epoch"] for m in history] == [1, 2, 3, 4]
-    # the controller continues from its saved state (the episodes in flight restart, so J_C differs a little
-    # from the uninterrupted run's; the budgets follow the resumed run's own J_C)
-    by_hand = sa.make_simmer_controller(cfg, 4)
-    by_hand.load_state_dict(saved["extra"]["simmer"])
-    budgets = [float(by_hand.update(m["episode_cost_estimate"])) for m in history[2:]]
-    assert [m["simmer_budget"] for m in history[2:]] == pytest.approx(budgets, abs=1e-6)
-    assert [m["simmer_reference"] for m in history] == [m["simmer_reference"] for m in full_history]
-    assert history[2]["saute_budget"] == pytest.approx(full_history[1]["simmer_budget"], abs=1e-6)
-    assert controller.epoch == 4 == full.extra_state["simmer"].epoch
+    timing = {"rollout_time", "update_time", "env_steps_per_s"}
+    assert [{k: v for k, v in m.items() if k not in timing} for m in history] == [
+        {k: v for k, v in m.items() if k not in timing} for m in full_history]
+    assert controller.epoch == 4 == full.parts.hooks[-1].controller.epoch
     # a checkpoint without the Simmer state is refused
-    del saved["extra"]
-    torch.save(saved, tmp_path / "killed" / CHECKPOINT)
-    with pytest.raises(KeyError, match="simmer"):
-        OnPolicyRun(cfg, tmp_path / "killed", resume=True, progress=False)
+    del saved["hooks"]["saute"]["simmer"]
+    save_checkpoint(tmp_path / "killed" / CHECKPOINT, saved)
+    with pytest.raises(CheckpointError, match="Simmer"):
+        OnPolicyRun.resume(tmp_path / "killed", progress=False)
 
 
 def test_evaluate_a_simmer_checkpoint_uses_its_last_budget_and_the_raw_reward(tmp_path):
     cfg = tiny(algo="ppo_simmer", total_steps=400, simmer_levels=[1.0, 2.0])
     run = OnPolicyRun(cfg, tmp_path, progress=False)
     run.train()
-    result = evaluate_policy(tmp_path / CHECKPOINT, episodes=2)
+    result = evaluate_checkpoint(tmp_path / CHECKPOINT, episodes=2)
     assert [ep["length"] for ep in result["episodes"]] == [EPISODE_LENGTH] * 2
     # the deterministic toy policy's reward is the raw a0 + a1, in [-2, 2] per step
     assert all(abs(ep["reward"]) <= 2 * EPISODE_LENGTH for ep in result["episodes"])
@@ -279,8 +272,8 @@ def test_defaults():
     cfg = TrainConfig(algo="ppo_simmer")
     assert (cfg.saute_gamma, cfg.unsafe_reward, cfg.simmer_controller) == (0.999, -1.0, "pi")
     assert sa.simmer_levels(cfg) == [12.5, 15.0, 17.5, 20.0, 22.5, 25.0]
-    assert sa.make_saute_transform(cfg).normaliser.item() == pytest.approx(saute_normaliser(25.0, 0.999, 1000))
-    assert isinstance(sa.make_saute_transform(cfg), SauteStateAugmentation)
+    assert sa.make_saute_transform(cfg, 1000).normaliser.item() == pytest.approx(saute_normaliser(25.0, 0.999, 1000))
+    assert isinstance(sa.make_saute_transform(cfg, 1000), SauteStateAugmentation)
     omni = sa.make_simmer_controller(dataclasses.replace(cfg, simmer_controller="omnisafe"), 100)
     assert (omni.kp, omni.ki, omni.kd, omni.target, float(omni.budget)) == (0.0005, 1e-5, 0.0, 25.0, 12.5)
     pi = sa.make_simmer_controller(cfg, 60)

@@ -7,7 +7,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_safe.objectives import NaturalGradientStep, conjugate_gradient
 from torchrl_safe.recipes.models import GaussianHead, make_actor
-from torchrl_safe.recipes.updaters import gaussian_kl
+from torchrl_safe.recipes.models import gaussian_kl
 
 torch.set_num_threads(1)
 

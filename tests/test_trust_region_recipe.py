@@ -8,9 +8,10 @@ import torch
 from toy_tasks import register_toy_task
 from torchrl_safe.cli import main
 from torchrl_safe.recipes import OnPolicyRun, TrainConfig
-from torchrl_safe.recipes.algorithms import ALGORITHMS
 from torchrl_safe.recipes.config import PRESETS
-from torchrl_safe.recipes.trust_region_algorithms import CPOUpdater, TrustRegionUpdater
+from torchrl_safe.recipes.feedback import ConstraintFeedback
+from torchrl_safe.recipes.registry import ALGORITHMS
+from torchrl_safe.recipes.updaters import CPOUpdater, TrustRegionUpdater
 
 torch.set_num_threads(1)
 TOY = register_toy_task()
@@ -35,13 +36,14 @@ def test_the_family_is_registered_with_its_multipliers():
 @pytest.mark.parametrize("algo", ["trpo", "trpo_lag", "trpo_pid", "cpo"])
 def test_a_tiny_run_of_each_algorithm(algo, tmp_path):
     run = OnPolicyRun(tiny(algo=algo), tmp_path, progress=False)
-    assert isinstance(run.updater, CPOUpdater if algo == "cpo" else TrustRegionUpdater)
-    critic_before = [p.detach().clone() for p in run.critic.parameters()]
+    assert isinstance(run.parts.updater, CPOUpdater if algo == "cpo" else TrustRegionUpdater)
+    critic = run.parts.nets.critic
+    critic_before = [p.detach().clone() for p in critic.parameters()]
     history = run.train()
     assert [m["epoch"] for m in history] == [1, 2, 3, 4]
     for m in history:
         # one natural-gradient step per epoch, within the trust region; the critics' minibatch steps
-        assert m["kl"] <= run.cfg.trust_region_kl + 1e-6 and math.isclose(m["kl"], m["policy_kl"], abs_tol=1e-6)
+        assert m["kl"] <= 0.01 + 1e-6 and math.isclose(m["kl"], m["policy_kl"], abs_tol=1e-6)
         assert m["accepted"] in (0.0, 1.0)
         assert m["gradient_steps"] == 2 * 4  # 2 passes of 200 / 50
         assert math.isfinite(m["loss_critic"]) and math.isfinite(m["loss_cost_critic"])
@@ -49,7 +51,7 @@ def test_a_tiny_run_of_each_algorithm(algo, tmp_path):
             assert m["cpo_case"] in (0.0, 1.0, 2.0, 3.0, 4.0)
             assert m["constraint_violation"] == pytest.approx(m["episode_cost_estimate"] - 2.0, abs=1e-4)
     assert sum(m["accepted"] for m in history) >= 3
-    assert any(not torch.equal(a, b) for a, b in zip(critic_before, run.critic.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(critic_before, critic.parameters()))
     if algo == "trpo_lag":
         assert history[-1]["lagrange_multiplier"] > history[0]["lagrange_multiplier"]
     if algo == "trpo":
@@ -57,7 +59,7 @@ def test_a_tiny_run_of_each_algorithm(algo, tmp_path):
 
 
 def test_trpo_lag_steps_on_the_mixed_advantage(tmp_path):
-    run = OnPolicyRun(tiny(algo="trpo_lag"), tmp_path, progress=False)
+    run = OnPolicyRun(tiny(algo="trpo_lag"), tmp_path, progress=False).parts
     seen = {}
     step = run.updater.policy_step.step
 
@@ -66,25 +68,37 @@ def test_trpo_lag_steps_on_the_mixed_advantage(tmp_path):
         return step(batch, advantage)
 
     run.updater.policy_step.step = spy
-    run.loss.set_multiplier(torch.tensor([3.0]))
     from torchrl.collectors import Collector
 
-    collector = Collector(run.env, run.actor, frames_per_batch=200, total_frames=200,
+    collector = Collector(run.env, run.nets.actor, frames_per_batch=200, total_frames=200,
                           auto_register_policy_transforms=False)
     data = next(iter(collector))
     collector.shutdown()
     run.loss.compute_advantage(data)
-    run.updater.update(data)
+    # the multiplier reaches the step through the epoch's feedback
+    run.updater.update(data, ConstraintFeedback.of(torch.tensor([5.0]), torch.tensor([2.0]), torch.tensor([3.0]), 1))
+    assert run.loss.lagrange_multiplier.tolist() == [3.0]
     keys = run.loss.tensor_keys
     flat = data.reshape(-1)
     expected = (flat[keys.advantage] - 3.0 * flat[keys.cost_advantage]) / 4.0
     assert torch.allclose(seen["adv"], expected)
 
 
-def test_cpo_needs_the_constraint_violation_and_one_constraint(tmp_path):
-    run = OnPolicyRun(tiny(algo="cpo"), tmp_path, progress=False)
-    with pytest.raises(RuntimeError, match="constraint_violation"):
-        run.updater.update(torch.zeros(1))
+def test_cpo_takes_the_violation_from_the_feedback(tmp_path):
+    run = OnPolicyRun(tiny(algo="cpo"), tmp_path, progress=False).parts
+    seen = {}
+    step = run.updater.policy_step.step
+
+    def spy(batch, reward_adv, cost_adv, c):
+        seen["c"] = c
+        return step(batch, reward_adv, cost_adv, c)
+
+    run.updater.policy_step.step = spy
+    with torch.no_grad():
+        data = run.env.rollout(20, run.rollout_policy)
+    run.loss.compute_advantage(data)
+    run.updater.update(data, ConstraintFeedback.of(torch.tensor([7.5]), torch.tensor([2.0]), torch.zeros(1), 3))
+    assert seen["c"] == 5.5
 
 
 def test_the_cli_trains_cpo_with_the_omnisafe_trpo_preset(tmp_path, capsys):

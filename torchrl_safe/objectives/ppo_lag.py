@@ -499,33 +499,13 @@ class ClipPPOLagLoss(ClipPPOLoss):
 
     def _policy_gain(self, ratio, clipped_ratio, reward_adv, cost_adv):
         """The per-sample surrogate to maximise ``[*B, 1]``, and ``r * A_C`` for logging."""
-        gain, _ = self._policy_gain_and_grad(ratio, clipped_ratio, reward_adv, cost_adv, grad=False)
-        return gain, ratio * cost_adv
-
-    def _policy_gain_and_grad(self, ratio, clipped_ratio, reward_adv, cost_adv, grad: bool = True):
-        """The per-sample surrogate ``[*B, 1]`` and (with ``grad``) its derivative ``d gain / d log_weight``.
-
-        The derivative is computed without autograd, for a fused update
-        (``torchrl_safe.recipes.updaters.PPOUpdater``), and tested equal to autograd
-        through :meth:`forward`. With ``ratio = exp(w)`` and ``clipped_ratio =
-        exp(clamp(w))``, ``d min(r a, c a) / d w`` is ``a r`` where ``r a <= c a`` and
-        0 elsewhere, and ``d max(r a, c a) / d w`` is ``a r`` where ``r a >= c a``:
-        the clipped branch carries a gradient only inside the clamp, where it equals
-        the unclipped one (autograd splits ties in halves, which sum to the same).
-        ``combine`` is linear, so the pessimistic surrogate's gradient is ``combine``
-        of its parts' gradients.
-        """
         if self.cost_surrogate == "mixed":
             adv = self.mixed_advantage(reward_adv, cost_adv)
-            unclipped, clipped = ratio * adv, clipped_ratio * adv
-            gain = torch.minimum(unclipped, clipped)
-            return gain, ((unclipped <= clipped) * unclipped if grad else None)
-        r_unclipped, r_clipped = ratio * reward_adv, clipped_ratio * reward_adv
-        c_unclipped, c_clipped = ratio * cost_adv, clipped_ratio * cost_adv
-        gain = self.combine(torch.minimum(r_unclipped, r_clipped), torch.maximum(c_unclipped, c_clipped))
-        if not grad:
-            return gain, None
-        return gain, self.combine((r_unclipped <= r_clipped) * r_unclipped, (c_unclipped >= c_clipped) * c_unclipped)
+            gain = torch.minimum(ratio * adv, clipped_ratio * adv)
+        else:
+            gain = self.combine(torch.minimum(ratio * reward_adv, clipped_ratio * reward_adv),
+                                torch.maximum(ratio * cost_adv, clipped_ratio * cost_adv))
+        return gain, ratio * cost_adv
 
     def critic_l2_penalty(self) -> torch.Tensor:
         """``critic_l2_coeff * sum(theta^2)`` over the trainable parameters of both critics (a scalar)."""

@@ -1,7 +1,11 @@
-"""Training configuration: one typed dataclass, presets, and command-line overrides.
+"""Training configuration: one typed dataclass, presets, and typed overrides.
 
 The defaults are OmniSafe's PPOLag / CPPOPID defaults (docs: algorithms), so a run
-compares with OmniSafe's tables at identical hyperparameters.
+compares with OmniSafe's tables at identical hyperparameters. Field names equal
+the argument names of the parts they configure (`entropy_coeff` and
+`critic_l2_coeff` as in the losses); every value is checked here, so an error
+names the field the user set. This module imports only the standard library
+(the command line reads it without importing torch).
 
 >>> from torchrl_safe.recipes.config import TrainConfig
 >>> cfg = TrainConfig(algo="ppo_pid", cost_limit=10.0)
@@ -11,6 +15,10 @@ compares with OmniSafe's tables at identical hyperparameters.
 Traceback (most recent call last):
 ...
 ValueError: cost_limit must be >= 0, got -1.0.
+>>> parse_override("pid_kp", "abc")
+Traceback (most recent call last):
+...
+ValueError: pid_kp expects a number, got 'abc'.
 """
 
 from __future__ import annotations
@@ -20,9 +28,9 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
-__all__ = ["TrainConfig", "PRESETS"]
+__all__ = ["TrainConfig", "PRESETS", "config_from", "parse_override", "field_names"]
 
 
 @dataclass
@@ -31,79 +39,67 @@ class TrainConfig:
 
     Fields (keyword arguments, each with an OmniSafe-compatible default):
 
-    - ``algo``: a registered algorithm (:data:`torchrl_safe.recipes.algorithms.ALGORITHMS`):
-      ``ppo`` (unconstrained), ``ppo_lag`` (Lagrangian), ``ppo_pid`` (PID Lagrangian), ...
-    - ``env``: task id.
-    - ``seed``: seed of torch, the envs and the collector.
-    - ``total_steps``: environment steps of the whole run.
-    - ``steps_per_epoch``: environment steps collected per epoch (all envs together).
-    - ``num_envs``: sub-envs stepped together (``make_env(num_envs=...)``).
-    - ``update_iters``: passes over the epoch's data.
-    - ``minibatch_size``: samples per gradient step.
-    - ``target_kl``: stop the passes once the mean KL to the collecting policy exceeds it.
-    - ``clip_epsilon``: PPO ratio clip.
-    - ``gamma``, ``gae_lambda``: the GAE of both the reward and the cost (OmniSafe uses the same values).
-    - ``actor_lr``, ``critic_lr``: Adam learning rates.
-    - ``hidden_sizes``: hidden layers of the actor and both critics.
-    - ``activation``: ``tanh`` or ``relu``.
-    - ``init_log_std``: initial log standard deviation of the Gaussian policy.
-    - ``max_grad_norm``: gradient-norm clip, per network.
-    - ``critic_l2_coef``: L2 penalty ``coef * sum(theta^2)`` on both critics' parameters
-      (OmniSafe's ``use_critic_norm`` / ``critic_norm_coef``; 0 turns it off).
-    - ``entropy_coef``: entropy bonus.
-    - ``normalize_obs``: running observation normalisation.
-    - ``cost_limit``: the limit d on the expected episode cost.
-    - ``episode_window``: finished episodes averaged into J_C.
-    - ``lambda_init``, ``lambda_lr``, ``lambda_optimizer``, ``lambda_max``: the gradient multiplier.
-    - ``pid_kp``, ``pid_ki``, ``pid_kd``, ``pid_delay``, ``pid_ema_p``, ``pid_ema_d``, ``pid_i_init``,
-      ``pid_penalty_max``, ``pid_sum_norm``, ``pid_diff_norm``: the PID controller.
-    - ``penalty_normalization``: ``sum`` (divide the mixed advantage by 1 + lam, OmniSafe),
-      ``none``, or ``diff``; ``ppo_pid`` follows ``pid_sum_norm``/``pid_diff_norm`` instead.
-    - ``cost_surrogate``: ``mixed`` (the mixed advantage inside the clip) or ``pessimistic``
-      (rlpyt's clipped cost surrogate ``max(r A_C, clip(r) A_C)``).
-    - ``checkpoint_every``: epochs between checkpoints (the last epoch is always saved).
-    - ``logger``: ``csv``, ``tensorboard`` or ``wandb``.
-    - ``eval_episodes``: deterministic evaluation episodes at the end (0 = none).
-    - ``threads``: torch intra-op threads (1 is fastest for these small networks, and
-      avoids oversubscription when several runs share a machine).
-    - ``compile``: ``torch.compile`` the loss module's gradient step (after 10-30 s of
-      compilation), instead of the packed step of ``fused_update``.
-    - ``fused_update``: the PPO family's packed gradient step where it is the same math
-      (the actor and both critics as one batched MLP with a hand-written backward pass,
-      and the clipped Adam step on the packed buffer; tested equal to the loss module's
-      step; about 6x cheaper per gradient step on CPU). See
-      :class:`~torchrl_safe.recipes.updaters.PPOUpdater`.
-    - ``device``: torch device.
-    - ``max_episode_steps``: override of the task's time limit.
-    - ``trust_region_kl``: the KL radius delta of TRPO, TRPO-Lag and CPO (``trpo*``, ``cpo``; OmniSafe 0.01);
-      their line search accepts only a mean KL <= it. ``target_kl`` is PPO's early stop.
-    - ``cg_iters``, ``cg_damping``: conjugate-gradient iterations and Fisher damping (OmniSafe 15, 0.1).
-    - ``backtrack_ratio``, ``backtrack_steps``: the line search's shrink factor and trials (0.8, 15).
-    - ``cpo_backtrack_steps``: CPO's line-search trials (OmniSafe's CPO: 20).
-    - ``fvp_subsample``: Fisher-vector products on every k-th sample (OmniSafe ``fvp_sample_freq`` 1).
-    - ``penalty_eta``: the penalty weight of ``ip3o`` (IP3O's eta) and ``p3o`` (P3O's kappa); 20 in both releases.
-    - ``celu_alpha``: the CELU scale alpha of ``ip3o``, in raw episode-cost units (the incentive's
-      slope below the limit is ``exp(L_C / alpha)``); 5.0 = d / 5 for d = 25, see
-      :class:`~torchrl_safe.objectives.CELUPenaltyLoss`.
-    - ``penalty_clip_ratio``: the P3O paper's clipped cost surrogate ``max(r A_C, clip(r) A_C)``
-      instead of the releases' ``r A_C``.
-    - ``penalty_horizon_factor``: the papers' ``1 / (1 - gamma)`` factor on the cost surrogate (off in the releases).
-    - ``penalty_cut_h``: ``ip3o``'s residual-gradient cut ``max(CELU, -alpha (1 - h))``,
-      ``0 < h < min(alpha, 1)``; ``None``: no cut.
-    - ``saute_gamma``: Sauté's safety discount g in ``(0, 1]`` (``*_saute``, ``*_simmer``; OmniSafe 0.999).
-    - ``unsafe_reward``: Sauté's reward once the budget is spent (OmniSafe -1.0).
-    - ``simmer_controller``: the Simmer budget controller, ``pi`` (the original: PI with
-      anti-windup tracking a staircase reference) or ``omnisafe`` (OmniSafe's
-      ``SimmerPIDAgent``, the budget tracks the episode cost up to ``cost_limit``).
-    - ``simmer_initial_budget``: the Simmer budget at the start (raw episode-cost units);
-      ``None``: half of ``cost_limit``. With ``pi`` it is the first staircase level
-      (ignored when ``simmer_levels`` is given).
-    - ``simmer_levels``: the ``pi`` staircase levels, held for equal numbers of epochs;
-      ``None``: 6 levels evenly from ``simmer_initial_budget`` to ``cost_limit``.
-    - ``simmer_kp``, ``simmer_ki``, ``simmer_kaw``: the controller gains; ``None``: the controller's
-      defaults (``pi``: 1, 0, 0; ``omnisafe``: 5e-4, 1e-5, 0, ``kaw`` being its ``kd``).
-    - ``simmer_polyak``, ``simmer_max_step``: the error filter's weight on the previous error, and
-      the bound on the correction per epoch.
+    - `algo`: a registered algorithm (`torchrl-safe algos` lists them): `ppo`
+      (unconstrained), `ppo_lag` (Lagrangian), `ppo_pid` (PID Lagrangian), ...
+    - `env`: task id.
+    - `seed`: seed of torch, numpy, the envs and the collector.
+    - `total_steps`: environment steps of the whole run; a multiple of
+      `steps_per_epoch` (`config_from` rounds a request up and says so).
+    - `steps_per_epoch`: environment steps collected per epoch (all envs together).
+      Every epoch starts new episodes, as OmniSafe's rollout does.
+    - `num_envs`: sub-envs stepped together (`make_env(num_envs=...)`).
+    - `update_iters`: passes over the epoch's data.
+    - `minibatch_size`: samples per gradient step.
+    - `target_kl`: PPO's early stop: the passes end once the mean KL to the collecting policy exceeds it.
+    - `clip_epsilon`: PPO ratio clip.
+    - `gamma`, `gae_lambda`: the GAE of both the reward and the cost (OmniSafe uses the same values).
+    - `actor_lr`, `critic_lr`: Adam learning rates.
+    - `hidden_sizes`: hidden layers of the actor and both critics.
+    - `activation`: `tanh` or `relu`.
+    - `init_log_std`: initial log standard deviation of the Gaussian policy.
+    - `max_grad_norm`: gradient-norm clip, per network.
+    - `critic_l2_coeff`: L2 penalty `coeff * sum(theta^2)` on both critics' parameters
+      (OmniSafe's `use_critic_norm` / `critic_norm_coef`; 0 turns it off).
+    - `entropy_coeff`: entropy bonus.
+    - `normalize_obs`: running observation normalisation.
+    - `cost_limit`: the limit d on the expected episode cost (the one value every part reads).
+    - `episode_window`: finished episodes averaged into J_C.
+    - `lambda_init`, `lambda_lr`, `lambda_optimizer`, `lambda_max`: the gradient multiplier.
+    - `pid_kp`, `pid_ki`, `pid_kd`, `pid_delay`, `pid_ema_p`, `pid_ema_d`, `pid_i_init`,
+      `pid_penalty_max`, `pid_sum_norm`, `pid_diff_norm`: the PID controller.
+    - `penalty_normalization`: `sum` (divide the mixed advantage by 1 + lam, OmniSafe),
+      `none`, or `diff`; `ppo_pid` follows `pid_sum_norm`/`pid_diff_norm` instead.
+    - `cost_surrogate`: `mixed` (the mixed advantage inside the clip) or `pessimistic`
+      (rlpyt's clipped cost surrogate `max(r A_C, clip(r) A_C)`).
+    - `checkpoint_every`: epochs between checkpoints (the last epoch is always saved).
+    - `logger`: `csv`, `tensorboard` or `wandb`.
+    - `eval_episodes`: deterministic evaluation episodes at the end (0 = none).
+    - `threads`: torch intra-op threads (1: one core per run, so that runs can share a machine).
+    - `compile`: `torch.compile` the loss module's gradient step instead of taking the fused step.
+    - `fused_update`: the PPO family's fused gradient step where it is the same math
+      (`torchrl_safe.recipes.fused`; tested equal to the loss module's step).
+    - `device`: torch device (`cpu`, `cuda`, `cuda:0`, `mps`).
+    - `max_episode_steps`: override of the task's time limit.
+    - `trust_region_kl`: the KL radius delta of TRPO, TRPO-Lag and CPO (`trpo*`, `cpo`; OmniSafe 0.01);
+      their line search accepts only a mean KL <= it. `target_kl` is PPO's early stop.
+    - `cg_iters`, `cg_damping`: conjugate-gradient iterations and Fisher damping (OmniSafe 15, 0.1).
+    - `backtrack_ratio`, `backtrack_steps`: the line search's shrink factor and trials (0.8, 15).
+    - `cpo_backtrack_steps`: CPO's line-search trials (OmniSafe's CPO: 20).
+    - `fvp_subsample`: Fisher-vector products on every k-th sample (OmniSafe `fvp_sample_freq` 1).
+    - `penalty_eta`: the penalty weight of `ip3o` (IP3O's eta) and `p3o` (P3O's kappa); 20 in both releases.
+    - `celu_alpha`: the CELU scale alpha of `ip3o`, in raw episode-cost units; 5.0 = d / 5 for d = 25.
+    - `penalty_clip_ratio`: the P3O paper's clipped cost surrogate `max(r A_C, clip(r) A_C)`
+      instead of the releases' `r A_C`.
+    - `penalty_horizon_factor`: the papers' `1 / (1 - gamma)` factor on the cost surrogate (off in the releases).
+    - `penalty_cut_h`: `ip3o`'s residual-gradient cut `max(CELU, -alpha (1 - h))`; `None`: no cut.
+    - `saute_gamma`: Sauté's safety discount g in `(0, 1]` (`*_saute`, `*_simmer`; OmniSafe 0.999).
+    - `unsafe_reward`: Sauté's reward once the budget is spent (OmniSafe -1.0).
+    - `simmer_controller`: `pi` (the original: PI with anti-windup tracking a staircase) or
+      `omnisafe` (OmniSafe's `SimmerPIDAgent`).
+    - `simmer_initial_budget`: the Simmer budget at the start; `None`: half of `cost_limit`.
+    - `simmer_levels`: the `pi` staircase levels; `None`: 6 levels from the initial budget to `cost_limit`.
+    - `simmer_kp`, `simmer_ki`, `simmer_kaw`: the controller gains; `None`: the controller's defaults.
+    - `simmer_polyak`, `simmer_max_step`: the error filter's weight and the bound on the correction per epoch.
     """
 
     algo: str = "ppo_lag"
@@ -124,15 +120,15 @@ class TrainConfig:
     activation: str = "tanh"
     init_log_std: float = -0.5
     max_grad_norm: float = 40.0
-    critic_l2_coef: float = 0.001
-    entropy_coef: float = 0.0
+    critic_l2_coeff: float = 0.001
+    entropy_coeff: float = 0.0
     normalize_obs: bool = True
     cost_limit: float = 25.0
     episode_window: int = 100
     lambda_init: float = 0.001
     lambda_lr: float = 0.035
     lambda_optimizer: str = "adam"
-    lambda_max: float = math.inf
+    lambda_max: float | None = None
     pid_kp: float = 0.1
     pid_ki: float = 0.01
     pid_kd: float = 0.01
@@ -153,13 +149,13 @@ class TrainConfig:
     fused_update: bool = True
     device: str = "cpu"
     max_episode_steps: int | None = None
-    # -- penalty methods (IP3O, P3O): fields below --
+    # -- penalty methods (IP3O, P3O) --
     penalty_eta: float = 20.0
     celu_alpha: float = 5.0
     penalty_clip_ratio: bool = False
     penalty_horizon_factor: bool = False
     penalty_cut_h: float | None = None
-    # -- trust-region methods (TRPO, TRPO-Lag, CPO): fields below --
+    # -- trust-region methods (TRPO, TRPO-Lag, CPO) --
     trust_region_kl: float = 0.01
     cg_iters: int = 15
     cg_damping: float = 0.1
@@ -167,7 +163,7 @@ class TrainConfig:
     backtrack_steps: int = 15
     cpo_backtrack_steps: int = 20
     fvp_subsample: int = 1
-    # -- Sauté and Simmer: fields below --
+    # -- Sauté and Simmer --
     saute_gamma: float = 0.999
     unsafe_reward: float = -1.0
     simmer_controller: str = "pi"
@@ -180,77 +176,25 @@ class TrainConfig:
     simmer_max_step: float = 1.0
 
     def __post_init__(self):
-        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
-        from .algorithms import ALGORITHMS
-
-        if self.algo not in ALGORITHMS:
-            raise ValueError(f"algo must be one of {sorted(ALGORITHMS)}, got {self.algo!r}.")
-        for name in ("total_steps", "steps_per_epoch", "num_envs", "update_iters", "minibatch_size",
-                     "episode_window", "checkpoint_every", "pid_delay", "threads"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}.")
-        if self.steps_per_epoch % self.num_envs:
-            raise ValueError(
-                f"steps_per_epoch ({self.steps_per_epoch}) must be a multiple of num_envs ({self.num_envs})."
-            )
-        if self.minibatch_size > self.steps_per_epoch:
-            raise ValueError(
-                f"minibatch_size ({self.minibatch_size}) exceeds steps_per_epoch ({self.steps_per_epoch})."
-            )
-        for name in ("target_kl", "actor_lr", "critic_lr", "lambda_lr", "max_grad_norm", "clip_epsilon"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {value!r}.")
-        for name in ("gamma", "gae_lambda"):
-            value = getattr(self, name)
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {value!r}.")
-        if not (math.isfinite(self.cost_limit) and self.cost_limit >= 0):
-            raise ValueError(f"cost_limit must be >= 0, got {self.cost_limit!r}.")
-        if not (isinstance(self.critic_l2_coef, (int, float)) and math.isfinite(self.critic_l2_coef)
-                and self.critic_l2_coef >= 0):
-            raise ValueError(f"critic_l2_coef must be a finite number >= 0, got {self.critic_l2_coef!r}.")
-        if self.activation not in ("tanh", "relu"):
-            raise ValueError(f"activation must be 'tanh' or 'relu', got {self.activation!r}.")
-        if self.logger not in ("csv", "tensorboard", "wandb"):
-            raise ValueError(f"logger must be csv, tensorboard or wandb, got {self.logger!r}.")
-        if self.penalty_normalization not in ("sum", "none", "diff"):
-            raise ValueError(f"penalty_normalization must be sum, none or diff, got {self.penalty_normalization!r}.")
-        if self.cost_surrogate not in ("mixed", "pessimistic"):
-            raise ValueError(f"cost_surrogate must be mixed or pessimistic, got {self.cost_surrogate!r}.")
-        if self.lambda_optimizer not in ("adam", "sgd"):
-            raise ValueError(f"lambda_optimizer must be 'adam' or 'sgd', got {self.lambda_optimizer!r}.")
+        for f in dataclasses.fields(self):
+            setattr(self, f.name, _check_type(f.name, f.type, getattr(self, f.name)))
+        _check_values(self)
 
     @property
-    def penalty_mode(self) -> str:
-        """The loss's ``penalty_normalization`` for this algorithm."""
-        if self.controller == "pid":
-            return "diff" if self.pid_diff_norm else "sum" if self.pid_sum_norm else "none"
-        return self.penalty_normalization
-
-    @property
-    def controller(self) -> str:
-        """The multiplier controller of the algorithm: ``none``, ``lagrange`` or ``pid``."""
-        from .algorithms import ALGORITHMS
-
-        return ALGORITHMS[self.algo].multiplier
+    def num_epochs(self) -> int:
+        """`total_steps / steps_per_epoch`."""
+        return self.total_steps // self.steps_per_epoch
 
     def to_dict(self) -> dict[str, Any]:
-        out = dataclasses.asdict(self)
-        out["hidden_sizes"] = list(self.hidden_sizes)
-        out["lambda_max"] = None if math.isinf(self.lambda_max) else self.lambda_max
-        return out
+        """Plain JSON values (tuples as lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
-        data = dict(data)
-        if data.get("lambda_max") is None:
-            data["lambda_max"] = math.inf
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - names
+    def from_dict(cls, data: Mapping[str, Any]) -> "TrainConfig":
+        """The inverse of `to_dict`; unknown keys are refused, naming them."""
+        unknown = set(data) - set(field_names())
         if unknown:
-            raise ValueError(f"Unknown config keys {sorted(unknown)}.")
+            raise ValueError(f"Unknown config fields {sorted(unknown)}.")
         return cls(**data)
 
     def save(self, path: str | Path) -> None:
@@ -258,17 +202,30 @@ class TrainConfig:
 
     @classmethod
     def load(cls, path: str | Path) -> "TrainConfig":
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError) as err:
+            raise ValueError(f"{path} is not a readable config.json ({err}).") from None
+        if not isinstance(data, dict):
+            raise ValueError(f"{path} does not hold a config object.")
+        return cls.from_dict(data)
+
+
+def field_names() -> list[str]:
+    """The names of `TrainConfig`'s fields, in order."""
+    return [f.name for f in dataclasses.fields(TrainConfig)]
 
 
 #: Named presets: overrides of the defaults.
 PRESETS: dict[str, dict[str, Any]] = {
     # OmniSafe's on-policy defaults (PPOLag, CPPOPID): the dataclass defaults.
     "omnisafe": {},
-    # A short run that shows the machinery in a minute on 2 cores.
-    "quick": {"total_steps": 40_000, "steps_per_epoch": 4_000, "num_envs": 4, "update_iters": 10,
-              "minibatch_size": 256, "checkpoint_every": 5},
-    # -- presets of the other families: entries below --
+    # A short run whose constraint binds within its budget (a random policy's cost on
+    # SafetyPointGoal1 is above 25), so cost, multiplier and limit all move; about a minute here.
+    "quick": {"env": "SafetyPointGoal1-v0", "total_steps": 40_000, "steps_per_epoch": 4_000, "num_envs": 4,
+              "update_iters": 10, "minibatch_size": 256, "checkpoint_every": 5, "lambda_lr": 0.1,
+              "lambda_init": 0.0},
     # OmniSafe's TRPO / TRPOLag / CPO configs: critics trained 10 passes of minibatch 128 at lr 1e-3
     # (the actor takes one natural-gradient step per epoch with trust_region_kl 0.01).
     "omnisafe_trpo": {"update_iters": 10, "minibatch_size": 128, "critic_lr": 1e-3},
@@ -276,3 +233,162 @@ PRESETS: dict[str, dict[str, Any]] = {
     # eta 20 (the rest as OmniSafe's). Any --algo runs with it, for comparisons at equal settings.
     "ip3o": {"steps_per_epoch": 5_000, "update_iters": 10, "minibatch_size": 64, "penalty_eta": 20.0},
 }
+
+
+def config_from(preset: str = "omnisafe", overrides: Mapping[str, Any] | None = None,
+                round_total_steps: bool = True) -> tuple[TrainConfig, list[str]]:
+    """A preset with `overrides` applied; returns the config and notes on what was adjusted.
+
+    With `round_total_steps`, a `total_steps` that is not a multiple of
+    `steps_per_epoch` becomes the next multiple (a note says so); below one
+    epoch it is refused.
+
+    >>> cfg, notes = config_from("quick", {"total_steps": 10_000})
+    >>> cfg.total_steps, notes
+    (12000, ['total_steps 10000 is not a multiple of steps_per_epoch 4000: training 3 epochs = 12000 steps.'])
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}.")
+    values = {**PRESETS[preset], **dict(overrides or {})}
+    unknown = set(values) - set(field_names())
+    if unknown:
+        raise ValueError(f"Unknown config fields {sorted(unknown)}.")
+    notes = []
+    total, per_epoch = values.get("total_steps", TrainConfig.total_steps), values.get(
+        "steps_per_epoch", TrainConfig.steps_per_epoch)
+    if round_total_steps and _is_int(total) and _is_int(per_epoch) and per_epoch > 0 and total % per_epoch:
+        if total < per_epoch:
+            raise ValueError(f"total_steps ({total}) is below one epoch (steps_per_epoch {per_epoch}).")
+        epochs = -(-total // per_epoch)
+        values["total_steps"] = epochs * per_epoch
+        notes.append(f"total_steps {total} is not a multiple of steps_per_epoch {per_epoch}: "
+                     f"training {epochs} epochs = {epochs * per_epoch} steps.")
+    return TrainConfig(**values), notes
+
+
+def parse_override(name: str, raw: str) -> Any:
+    """The value of a `KEY=VALUE` override for field `name`, from its text (JSON or a bare word).
+
+    Raises `ValueError` naming the field for an unknown field or a value of the wrong type.
+    """
+    types = {f.name: f.type for f in dataclasses.fields(TrainConfig)}
+    if name not in types:
+        raise ValueError(f"{name!r} is not a config field (torchrl-safe train --help lists them).")
+    kind, optional = _kind(types[name])
+    text = raw.strip()
+    if optional and text.lower() in ("none", "null"):
+        return None
+    if kind == "str":
+        return text
+    if kind == "bool":
+        if text.lower() in ("true", "1", "yes"):
+            return True
+        if text.lower() in ("false", "0", "no"):
+            return False
+        raise ValueError(f"{name} expects true or false, got {raw!r}.")
+    try:
+        value = json.loads(text.replace("inf", "Infinity").replace("nan", "NaN")) if kind != "tuple" else json.loads(
+            text if text.startswith("[") else f"[{text}]")
+    except ValueError:
+        value = raw
+    return _check_type(name, types[name], value)
+
+
+# -- checks --------------------------------------------------------------------------------
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _kind(annotation: str) -> tuple[str, bool]:
+    """`("int" | "float" | "bool" | "str" | "tuple", optional)` of a field annotation."""
+    parts = [p.strip() for p in str(annotation).split("|")]
+    optional = "None" in parts
+    main = [p for p in parts if p != "None"][0]
+    return ("tuple" if main.startswith("tuple") else main), optional
+
+
+def _check_type(name: str, annotation: str, value: Any) -> Any:
+    kind, optional = _kind(annotation)
+    if value is None and optional:
+        return None
+    if kind == "int" and _is_int(value):
+        return value
+    if kind == "float" and _is_number(value):
+        return float(value)
+    if kind in ("bool", "str") and type(value) is (bool if kind == "bool" else str):
+        return value
+    if kind == "tuple" and isinstance(value, (list, tuple)):
+        element = "int" if "int" in str(annotation) else "float"
+        return tuple(_check_type(f"{name}[{i}]", element, v) for i, v in enumerate(value))
+    what = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string",
+            "tuple": "a list"}[kind] + (" or null" if optional else "")
+    raise ValueError(f"{name} expects {what}, got {value!r}.")
+
+
+def _check_values(cfg: TrainConfig) -> None:
+    def positive_int(*names):
+        for n in names:
+            if getattr(cfg, n) < 1:
+                raise ValueError(f"{n} must be >= 1, got {getattr(cfg, n)!r}.")
+
+    def finite(*names, low=-math.inf, high=math.inf, low_open=False, high_open=False):
+        for n in names:
+            v = getattr(cfg, n)
+            if v is None:
+                continue
+            bad = not math.isfinite(v) or v < low or v > high or (low_open and v == low) or (high_open and v == high)
+            if bad:
+                lo, hi = ("(" if low_open else "[") + f"{low:g}", f"{high:g}" + (")" if high_open else "]")
+                raise ValueError(f"{n} must be a finite number in {lo}, {hi}, got {v!r}."
+                                 if math.isfinite(low) or math.isfinite(high) else
+                                 f"{n} must be a finite number, got {v!r}.")
+
+    positive_int("total_steps", "steps_per_epoch", "num_envs", "update_iters", "minibatch_size", "episode_window",
+                 "checkpoint_every", "pid_delay", "threads", "cg_iters", "backtrack_steps", "cpo_backtrack_steps",
+                 "fvp_subsample")
+    if not cfg.hidden_sizes or any(h < 1 for h in cfg.hidden_sizes):
+        raise ValueError(f"hidden_sizes must be positive layer widths, got {list(cfg.hidden_sizes)}.")
+    if cfg.steps_per_epoch % cfg.num_envs:
+        raise ValueError(f"steps_per_epoch ({cfg.steps_per_epoch}) must be a multiple of num_envs ({cfg.num_envs}).")
+    if cfg.total_steps % cfg.steps_per_epoch:
+        raise ValueError(f"total_steps ({cfg.total_steps}) must be a multiple of steps_per_epoch "
+                         f"({cfg.steps_per_epoch}): {cfg.num_epochs or 1} epochs would not be {cfg.total_steps} steps.")
+    if cfg.minibatch_size > cfg.steps_per_epoch:
+        raise ValueError(f"minibatch_size ({cfg.minibatch_size}) exceeds steps_per_epoch ({cfg.steps_per_epoch}).")
+    if cfg.eval_episodes < 0:
+        raise ValueError(f"eval_episodes must be >= 0, got {cfg.eval_episodes}.")
+    if cfg.seed < 0:
+        raise ValueError(f"seed must be >= 0, got {cfg.seed}.")
+    if cfg.max_episode_steps is not None and cfg.max_episode_steps < 1:
+        raise ValueError(f"max_episode_steps must be >= 1 or null, got {cfg.max_episode_steps}.")
+    finite("target_kl", "actor_lr", "critic_lr", "lambda_lr", "max_grad_norm", "clip_epsilon", "trust_region_kl",
+           "cg_damping", "penalty_eta", "celu_alpha", "pid_penalty_max", low=0.0, low_open=True)
+    finite("gamma", "gae_lambda", "pid_ema_p", "pid_ema_d", "simmer_polyak", low=0.0, high=1.0)
+    finite("backtrack_ratio", low=0.0, high=1.0, low_open=True, high_open=True)
+    finite("saute_gamma", low=0.0, high=1.0, low_open=True)
+    finite("cost_limit", "critic_l2_coeff", "entropy_coeff", "lambda_init", "pid_kp", "pid_ki", "pid_kd",
+           "pid_i_init", "simmer_max_step", "simmer_kp", "simmer_ki", "simmer_kaw", low=0.0)
+    finite("init_log_std", "unsafe_reward")
+    if cfg.lambda_max is not None and not (cfg.lambda_max > 0 and not math.isnan(cfg.lambda_max)):
+        raise ValueError(f"lambda_max must be > 0 (or null: no bound), got {cfg.lambda_max!r}.")
+    if cfg.penalty_cut_h is not None and not (0 < cfg.penalty_cut_h < min(cfg.celu_alpha, 1.0)):
+        raise ValueError(f"penalty_cut_h must be in (0, min(celu_alpha, 1)), got {cfg.penalty_cut_h!r}.")
+    if cfg.simmer_initial_budget is not None and not (math.isfinite(cfg.simmer_initial_budget)
+                                                      and cfg.simmer_initial_budget > 0):
+        raise ValueError(f"simmer_initial_budget must be > 0 (or null), got {cfg.simmer_initial_budget!r}.")
+    if cfg.simmer_levels is not None and not (cfg.simmer_levels and all(
+            math.isfinite(x) and x > 0 for x in cfg.simmer_levels)):
+        raise ValueError(f"simmer_levels must be positive budgets, got {list(cfg.simmer_levels)}.")
+    for name, allowed in (("activation", ("tanh", "relu")), ("logger", ("csv", "tensorboard", "wandb")),
+                          ("penalty_normalization", ("sum", "none", "diff")),
+                          ("cost_surrogate", ("mixed", "pessimistic")), ("lambda_optimizer", ("adam", "sgd")),
+                          ("simmer_controller", ("pi", "omnisafe"))):
+        if getattr(cfg, name) not in allowed:
+            raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(cfg, name)!r}.")
+    device = cfg.device.split(":")
+    if device[0] not in ("cpu", "cuda", "mps", "xpu") or len(device) > 2 or (len(device) == 2 and not device[1].isdigit()):
+        raise ValueError(f"device must be cpu, cuda, cuda:N, mps or xpu, got {cfg.device!r}.")

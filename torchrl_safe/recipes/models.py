@@ -1,8 +1,8 @@
 """The networks of the on-policy recipes: a Gaussian actor and two critics.
 
 As in OmniSafe: MLP actor producing the mean, a state-independent log standard
-deviation, and separate MLP critics for the reward (``"state_value"``) and the
-cost (``"cost_value"``, one output per constraint).
+deviation, and separate MLP critics for the reward (`"state_value"`) and the
+cost (`"cost_value"`, one output per constraint).
 
 >>> import torch
 >>> from tensordict import TensorDict
@@ -17,9 +17,9 @@ torch.Size([5, 2])
 
 from __future__ import annotations
 
-from typing import Sequence
-
 import math
+from dataclasses import dataclass
+from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -28,7 +28,8 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOperator
 
-__all__ = ["GaussianHead", "GaussianPolicy", "make_actor", "make_critic", "gaussian_log_prob", "gaussian_kl"]
+__all__ = ["GaussianHead", "GaussianPolicy", "Networks", "make_actor", "make_critic", "make_networks",
+           "gaussian_log_prob", "gaussian_kl"]
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -39,7 +40,7 @@ def gaussian_log_prob(action, loc, scale) -> torch.Tensor:
 
 
 def gaussian_kl(old_loc, old_scale, new_loc, new_scale) -> torch.Tensor:
-    """``KL(old || new)`` of diagonal Gaussians, summed over the action dimension."""
+    """`KL(old || new)` of diagonal Gaussians, summed over the action dimension."""
     var_ratio = (old_scale / new_scale) ** 2
     t1 = ((old_loc - new_loc) / new_scale) ** 2
     return 0.5 * (var_ratio + t1 - 1 - var_ratio.log()).sum(-1)
@@ -49,7 +50,7 @@ _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
 
 class GaussianHead(nn.Module):
-    """``obs -> (loc, scale)`` with an MLP mean and a learned state-independent log std."""
+    """`obs -> (loc, scale)` with an MLP mean and a learned state-independent log std."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], activation: str = "tanh",
                  init_log_std: float = -0.5):
@@ -66,15 +67,15 @@ class GaussianHead(nn.Module):
 class GaussianPolicy(TensorDictModuleBase):
     """The actor's Gaussian policy with plain tensor operations, for collecting rollouts.
 
-    Writes the same entries as the :class:`~torchrl.modules.ProbabilisticActor` of
-    :func:`make_actor` over the same :class:`GaussianHead` (``"loc"``, ``"scale"``,
-    ``"action"``, ``"action_log_prob"``) and follows the exploration type
-    (``RANDOM`` samples, ``DETERMINISTIC``/``MODE``/``MEAN`` take the mean), without
+    Writes the same entries as the `ProbabilisticActor` of
+    `make_actor` over the same `GaussianHead` (`"loc"`, `"scale"`,
+    `"action"`, `"action_log_prob"`) and follows the exploration type
+    (`RANDOM` samples, `DETERMINISTIC`/`MODE`/`MEAN` take the mean), without
     the distribution and TensorDict machinery: a step of the collector costs
     less. The loss keeps using the ProbabilisticActor; both share the head's parameters.
 
     Args:
-        head: the actor's :class:`GaussianHead`, or the actor's first module (the
+        head: the actor's `GaussianHead`, or the actor's first module (the
             TensorDictModule over it).
         obs_key: the observation entry.
     """
@@ -105,7 +106,7 @@ class GaussianPolicy(TensorDictModuleBase):
 
 def make_actor(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh",
                init_log_std: float = -0.5, obs_key="observation") -> ProbabilisticActor:
-    """A Gaussian policy writing ``"action"`` and ``"action_log_prob"``."""
+    """A Gaussian policy writing `"action"` and `"action_log_prob"`."""
     head = TensorDictModule(GaussianHead(obs_dim, act_dim, hidden_sizes, activation, init_log_std),
                             in_keys=[obs_key], out_keys=["loc", "scale"])
     return ProbabilisticActor(head, in_keys=["loc", "scale"], distribution_class=IndependentNormal,
@@ -114,7 +115,38 @@ def make_actor(obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64
 
 def make_critic(obs_dim: int, hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh",
                 out_key: str = "state_value", num_outputs: int = 1, obs_key="observation") -> ValueOperator:
-    """An MLP critic ``obs -> out_key`` with ``num_outputs`` entries."""
+    """An MLP critic `obs -> out_key` with `num_outputs` entries."""
     net = MLP(in_features=obs_dim, out_features=num_outputs, num_cells=list(hidden_sizes),
               activation_class=_ACTIVATIONS[activation])
     return ValueOperator(net, in_keys=[obs_key], out_keys=[out_key])
+
+
+@dataclass
+class Networks:
+    """The run's networks: the actor (its first module, `policy_head`, writes `"loc"`/`"scale"`) and the critics."""
+
+    actor: ProbabilisticActor
+    critic: ValueOperator
+    cost_critic: ValueOperator
+
+    @property
+    def policy_head(self) -> TensorDictModule:
+        return self.actor.module[0]
+
+    @property
+    def head(self) -> GaussianHead:
+        """The plain `GaussianHead` behind `policy_head`."""
+        return self.policy_head.module
+
+    def modules(self) -> dict[str, nn.Module]:
+        return {"actor": self.actor, "critic": self.critic, "cost_critic": self.cost_critic}
+
+
+def make_networks(obs_dim: int, act_dim: int, num_costs: int, hidden_sizes: Sequence[int] = (64, 64),
+                  activation: str = "tanh", init_log_std: float = -0.5) -> Networks:
+    """The Gaussian actor, the reward critic (`"state_value"`) and the cost critic (`"cost_value"`, `num_costs` wide)."""
+    return Networks(
+        actor=make_actor(obs_dim, act_dim, hidden_sizes, activation, init_log_std),
+        critic=make_critic(obs_dim, hidden_sizes, activation, "state_value"),
+        cost_critic=make_critic(obs_dim, hidden_sizes, activation, "cost_value", num_costs),
+    )

@@ -1,19 +1,8 @@
-"""The ``torchrl-safe`` command line.
+"""`torchrl-safe envs | rollout`: the registered tasks from the command line.
 
-Subcommands:
-
-- ``torchrl-safe envs``: the registered task ids with observation and action sizes;
-- ``torchrl-safe rollout --env ID --episodes N --seed S``: random-policy
-  episodes, printing episode reward, episode cost and length.
-
-Other modules add subcommands with :func:`add_command` (the training recipe adds
-``train``, ``evaluate`` and ``plot``).
-
->>> from torchrl_safe.cli import main
->>> main(["rollout", "--env", "SafetyHalfCheetahVelocity-v1", "--episodes", "1",
-...       "--max-steps", "5", "--seed", "0", "--quiet"])  # doctest: +ELLIPSIS
-episode 0: reward ... cost ... length 5
-0
+- `torchrl-safe envs`: the registered task ids with observation and action sizes;
+- `torchrl-safe rollout --env ID --episodes N --seed S`: random-policy episodes,
+  printing episode reward, episode cost and length.
 """
 
 from __future__ import annotations
@@ -21,18 +10,9 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import sys
 from pathlib import Path
-from typing import Callable
 
-__all__ = ["main", "add_command"]
-
-_COMMANDS: dict[str, tuple[Callable[[argparse.ArgumentParser], None], Callable, str]] = {}
-
-
-def add_command(name: str, configure: Callable[[argparse.ArgumentParser], None], run: Callable, help: str):
-    """Register a subcommand: ``configure(parser)`` adds its arguments, ``run(args) -> int`` runs it."""
-    _COMMANDS[name] = (configure, run, help)
+__all__ = ["COMMANDS"]
 
 
 # -- envs ----------------------------------------------------------------------------
@@ -41,7 +21,7 @@ def _configure_envs(p: argparse.ArgumentParser) -> None:
 
 
 def _run_envs(args) -> int:
-    from .envs.registry import resolve_task, task_ids
+    from ..envs.registry import resolve_task, task_ids
 
     rows = []
     for env_id in task_ids(args.family):
@@ -71,11 +51,11 @@ def _configure_rollout(p: argparse.ArgumentParser) -> None:
 def _run_rollout(args) -> int:
     import torch
 
-    from .envs import make_env
-    from .record.progress import progress_bar
+    from ..envs import make_env
+    from ..record.progress import progress_bar
 
     if args.episodes < 1:
-        raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}.")
     torch.manual_seed(args.seed)
     env = make_env(args.env, seed=args.seed, max_episode_steps=args.max_steps)
     limit = env.base_env.max_episode_steps
@@ -139,36 +119,7 @@ def _write_episodes(out: Path, episodes: list[dict], env_id: str) -> None:
     print(f"wrote {out / 'episodes.png'}")
 
 
-add_command("envs", _configure_envs, _run_envs, "list the task ids with observation and action sizes")
-add_command("rollout", _configure_rollout, _run_rollout, "random-policy episodes: reward, cost, length")
-
-
-def _load_plugins() -> None:
-    """Import the modules that contribute subcommands, if they exist."""
-    import importlib
-
-    for module in ("torchrl_safe.recipes.cli",):
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as err:
-            if err.name != module:
-                raise
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``torchrl-safe``; returns the exit status."""
-    _load_plugins()
-    parser = argparse.ArgumentParser(prog="torchrl-safe", description="Safe RL for TorchRL.")
-    sub = parser.add_subparsers(dest="command", required=True)
-    for name, (configure, _, help_) in _COMMANDS.items():
-        configure(sub.add_parser(name, help=help_, description=help_))
-    args = parser.parse_args(argv)
-    try:
-        return int(_COMMANDS[args.command][1](args) or 0)
-    except (ValueError, FileExistsError) as err:  # bad input (an unknown task id, a used --out): a message
-        print(f"torchrl-safe {args.command}: error: {err}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+COMMANDS = (
+    ("envs", _configure_envs, _run_envs, "list the task ids with observation and action sizes"),
+    ("rollout", _configure_rollout, _run_rollout, "random-policy episodes: reward, cost, length"),
+)

@@ -3,22 +3,22 @@
 The PPO family's actor and two critics are three small MLPs of the same widths
 reading the same observation. Run one by one, a gradient step is dominated by the
 fixed cost of ~100 tiny tensor operations and of autograd's bookkeeping. Packed,
-the K networks' layer ``l`` is one batched matrix product (``[K, B, in] @ [K, in,
-out]``), and the backward pass through the layers is written out by hand (two
+the K networks' layer `l` is one batched matrix product (`[K, B, in] @ [K, in,
+out]`), and the backward pass through the layers is written out by hand (two
 products and a sum per layer), with no autograd graph at all.
 
 Every member's parameters (its linear layers, then its extra parameters, e.g.
-the actor's log standard deviation) lie in row ``k`` of one ``[K, S]`` tensor
-:attr:`PackedMLPs.data`, zero-padded to a common size ``S``. The modules keep
-their own :class:`~torch.nn.Parameter` objects, rebound as views of that row: the
-modules, their ``state_dict``, a rollout policy and an optimiser all see the
+the actor's log standard deviation) lie in row `k` of one `[K, S]` tensor
+`PackedMLPs.data`, zero-padded to a common size `S`. The modules keep
+their own `Parameter` objects, rebound as views of that row: the
+modules, their `state_dict`, a rollout policy and an optimiser all see the
 packed values, and an optimiser step on the packed buffer is one operation over
-all networks. The gradients go to :attr:`PackedMLPs.grad`, laid out the same way.
+all networks. The gradients go to `PackedMLPs.grad`, laid out the same way.
 
 Examples:
     >>> import torch
     >>> from torchrl.modules import MLP
-    >>> from torchrl_safe.recipes.packed_mlp import PackedMLPs
+    >>> from torchrl_safe.recipes.fused import PackedMLPs
     >>> nets = [MLP(in_features=3, out_features=k, num_cells=[8, 8]) for k in (2, 1)]
     >>> packed = PackedMLPs(nets)
     >>> x = torch.randn(5, 3)
@@ -44,7 +44,7 @@ _ACTIVATIONS = (nn.Tanh, nn.ReLU)
 
 
 def _layers(mlp: nn.Module) -> tuple[list[nn.Linear], type | None]:
-    """The linear layers of ``Linear (act Linear)*`` and the activation type; raises if ``mlp`` is not that."""
+    """The linear layers of `Linear (act Linear)*` and the activation type; raises if `mlp` is not that."""
     if not isinstance(mlp, nn.Sequential):
         raise TypeError(f"expected an nn.Sequential MLP (e.g. torchrl.modules.MLP), got {type(mlp).__name__}.")
     linears, activation = [], None
@@ -64,16 +64,16 @@ def _layers(mlp: nn.Module) -> tuple[list[nn.Linear], type | None]:
 
 
 class PackedMLPs:
-    """``K`` MLPs of the same hidden widths over the same input, as one batched network.
+    """`K` MLPs of the same hidden widths over the same input, as one batched network.
 
     Args:
-        mlps: the networks, each an ``nn.Sequential`` of ``Linear (activation
-            Linear)*`` with biases (:class:`torchrl.modules.MLP` builds those),
+        mlps: the networks, each an `nn.Sequential` of `Linear (activation
+            Linear)*` with biases (`torchrl.modules.MLP` builds those),
             with the same input size, hidden widths and activation (Tanh or ReLU).
             Output sizes may differ: outputs are padded to the widest.
         extras: per member, further parameters packed in the same row (e.g. the
             actor's log standard deviation), updated by whoever computes their
-            gradients (:meth:`extra`, :meth:`extra_grad`).
+            gradients (`extra`, `extra_grad`).
 
     Raises:
         TypeError: when a network is not such an MLP, or when the members differ
@@ -132,7 +132,7 @@ class PackedMLPs:
         return buf[:, stop:stop + o].view(self.members, 1, o)
 
     def _slots(self, buf: torch.Tensor):
-        """``(parameter, its view in buf)`` for every packed parameter."""
+        """`(parameter, its view in buf)` for every packed parameter."""
         for k in range(self.members):
             for layer, lin in enumerate(self.modules[k]):
                 o = lin.out_features
@@ -142,13 +142,13 @@ class PackedMLPs:
                 yield p, self.extra(k, j, buf)
 
     def extra(self, member: int, index: int = 0, buf: torch.Tensor | None = None) -> torch.Tensor:
-        """The packed view of ``extras[member][index]`` (in :attr:`data`, or in ``buf``)."""
+        """The packed view of `extras[member][index]` (in `data`, or in `buf`)."""
         p = self.extras[member][index]
         start = self._extra_offsets[member][index]
         return (self.data if buf is None else buf)[member, start:start + p.numel()].view(p.shape)
 
     def extra_grad(self, member: int, index: int = 0) -> torch.Tensor:
-        """The packed gradient view of ``extras[member][index]``."""
+        """The packed gradient view of `extras[member][index]`."""
         return self.extra(member, index, self.grad)
 
     def parameters(self, member: int) -> list[nn.Parameter]:
@@ -156,7 +156,7 @@ class PackedMLPs:
         return [p for lin in self.modules[member] for p in (lin.weight, lin.bias)] + self.extras[member]
 
     def views(self, buf: torch.Tensor) -> list[tuple[nn.Parameter, torch.Tensor]]:
-        """``(parameter, view)`` pairs of ``buf`` (a ``[K, S]`` tensor laid out like :attr:`data`)."""
+        """`(parameter, view)` pairs of `buf` (a `[K, S]` tensor laid out like `data`)."""
         return list(self._slots(buf))
 
     def bound(self) -> bool:
@@ -164,7 +164,7 @@ class PackedMLPs:
         return all(p.data_ptr() == v.data_ptr() and p.shape == v.shape for p, v in self._slots(self.data))
 
     def bind(self) -> None:
-        """Copy the modules' current values into :attr:`data` and make each parameter a view of it."""
+        """Copy the modules' current values into `data` and make each parameter a view of it."""
         with torch.no_grad():
             for p, view in self._slots(self.data):
                 if p.data_ptr() != view.data_ptr():
@@ -173,9 +173,9 @@ class PackedMLPs:
 
     # -- compute -------------------------------------------------------------------------
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """All members on ``x`` ``[B, in]``: outputs ``[K, B, widest]`` and the cache for :meth:`backward`.
+        """All members on `x` `[B, in]`: outputs `[K, B, widest]` and the cache for `backward`.
 
-        Member ``k``'s output is ``out[k, :, :out_features[k]]``; the padding is 0.
+        Member `k`'s output is `out[k, :, :out_features[k]]`; the padding is 0.
         """
         h = x.unsqueeze(0).expand(self.members, *x.shape)
         cache = [h]
@@ -189,9 +189,9 @@ class PackedMLPs:
         return h, cache
 
     def backward(self, grad_out: torch.Tensor, cache: list[torch.Tensor]) -> None:
-        """Write into :attr:`grad` the gradients of the layers' parameters for ``d loss / d out = grad_out``.
+        """Write into `grad` the gradients of the layers' parameters for `d loss / d out = grad_out`.
 
-        ``grad_out`` is ``[K, B, widest]`` (zero in the padding). The extras'
+        `grad_out` is `[K, B, widest]` (zero in the padding). The extras'
         gradients are left to the caller.
         """
         d = grad_out

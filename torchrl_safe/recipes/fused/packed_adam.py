@@ -1,16 +1,16 @@
-"""The steps of a ``torch.optim.Adam`` over :class:`~torchrl_safe.recipes.packed_mlp.PackedMLPs`, on the packed buffer.
+"""The steps of a `torch.optim.Adam` over `PackedMLPs`, on the packed buffer.
 
-``PackedAdam`` computes exactly what ``clip_grad_norm_`` per network followed by
-``torch.optim.Adam.step()`` computes (same formulas, same order), but on the
-``[K, S]`` packed gradient: the K per-network clips are one norm and one
+`PackedAdam` computes exactly what `clip_grad_norm_` per network followed by
+`torch.optim.Adam.step()` computes (same formulas, same order), but on the
+`[K, S]` packed gradient: the K per-network clips are one norm and one
 multiply, and the Adam update is a handful of operations over all networks
 instead of a few per parameter tensor.
 
-The moments live in two ``[K, S]`` buffers, and the Adam optimiser's own
-``state`` holds views of them: ``optimizer.state_dict()`` (a checkpoint) sees
+The moments live in two `[K, S]` buffers, and the Adam optimiser's own
+`state` holds views of them: `optimizer.state_dict()` (a checkpoint) sees
 the current moments and steps, and a state loaded into the optimiser (a
-resume) is taken over by the next :meth:`PackedAdam.sync`. The learning rates
-are read from the optimiser's param groups at each :meth:`~PackedAdam.sync`, so
+resume) is taken over by the next `PackedAdam.sync`. The learning rates
+are read from the optimiser's param groups at each `sync`, so
 a scheduler acting on the optimiser still works.
 
 Examples:
@@ -44,20 +44,20 @@ __all__ = ["PackedAdam"]
 
 
 class PackedAdam:
-    """Per-network gradient clipping and Adam steps of ``optimizer`` on the buffers of ``packed``.
+    """Per-network gradient clipping and Adam steps of `optimizer` on the buffers of `packed`.
 
     Args:
-        optimizer: a ``torch.optim.Adam`` over exactly the packed parameters, each
+        optimizer: a `torch.optim.Adam` over exactly the packed parameters, each
             member's parameters in one param group, with the defaults
-            :meth:`supports` checks (no weight decay, AMSGrad, maximize,
-            ``fused``/``capturable``/``differentiable``) and the same betas and
+            `supports` checks (no weight decay, AMSGrad, maximize,
+            `fused`/`capturable`/`differentiable`) and the same betas and
             eps in every group.
-        packed: the networks (their parameters are views of ``packed.data``).
-        max_grad_norm: the clip of each member's gradient norm (``None``: no clip),
-            as ``torch.nn.utils.clip_grad_norm_`` on that member's parameters.
+        packed: the networks (their parameters are views of `packed.data`).
+        max_grad_norm: the clip of each member's gradient norm (`None`: no clip),
+            as `torch.nn.utils.clip_grad_norm_` on that member's parameters.
 
-    On the CPU the update runs in torch's fused Adam kernel (``torch._fused_adam_``,
-    the one behind ``Adam(fused=True)``; ``fused_kernel``), one call per run of
+    On the CPU the update runs in torch's fused Adam kernel (`torch._fused_adam_`,
+    the one behind `Adam(fused=True)`; `fused_kernel`), one call per run of
     networks sharing a learning rate; elsewhere, and where torch lacks the kernel,
     in the foreach formulas (about 10 operations on the packed buffer).
     """
@@ -80,7 +80,7 @@ class PackedAdam:
 
     @staticmethod
     def unsupported(optimizer: torch.optim.Optimizer, packed: PackedMLPs) -> str | None:
-        """Why ``optimizer`` cannot be stepped on ``packed`` (``None`` when it can)."""
+        """Why `optimizer` cannot be stepped on `packed` (`None` when it can)."""
         if type(optimizer) is not torch.optim.Adam:
             return f"it is a {type(optimizer).__name__}, not a torch.optim.Adam"
         groups = optimizer.param_groups
@@ -106,9 +106,9 @@ class PackedAdam:
         return [group_of[id(self.packed.parameters(k)[0])] for k in range(self.packed.members)]
 
     def sync(self) -> None:
-        """Take over the optimiser's state and learning rates (after a ``load_state_dict``, a scheduler step...).
+        """Take over the optimiser's state and learning rates (after a `load_state_dict`, a scheduler step...).
 
-        The optimiser's ``state`` then holds views of the packed moments.
+        The optimiser's `state` then holds views of the packed moments.
         """
         if not self.packed.bound():
             self.packed.bind()
@@ -152,7 +152,7 @@ class PackedAdam:
 
     @torch.no_grad()
     def clip_(self) -> torch.Tensor:
-        """Clip each member's gradient norm in place; returns the norms before clipping ``[K, 1]``."""
+        """Clip each member's gradient norm in place; returns the norms before clipping `[K, 1]`."""
         grad = self.packed.grad
         norms = torch.linalg.vector_norm(grad, dim=1, keepdim=True)
         # clip_grad_norm_ multiplies by min(max / (norm + 1e-6), 1): skip the product by exactly 1

@@ -1,0 +1,184 @@
+"""`torchrl-safe algos | train | evaluate | plot`: the training recipes from the command line.
+
+`train` starts a run from a preset, the flags below and `--set KEY=VALUE` for any
+`TrainConfig` field (typed: `--set pid_kp=abc` is refused, naming the field).
+`train --resume` continues the run in `--out` exactly as configured: a flag that
+would change it is refused, except `--total-steps`, which extends the budget.
+
+>>> from torchrl_safe.cli import main
+>>> import tempfile
+>>> run = tempfile.mkdtemp()
+>>> main(["train", "--algo", "ppo_lag", "--env", "SafetySwimmerVelocity-v1", "--total-steps", "200",
+...       "--steps-per-epoch", "200", "--num-envs", "2", "--update-iters", "1", "--minibatch-size", "100",
+...       "--set", "max_episode_steps=50", "--out", run, "--no-progress", "--no-plot"])  # doctest: +ELLIPSIS
+epoch 1/1 ...
+0
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from ..recipes.config import PRESETS, TrainConfig, config_from, parse_override
+from ..recipes.registry import ALGORITHMS
+
+__all__ = ["COMMANDS", "config_from_args"]
+
+_DEFAULTS = TrainConfig()
+
+# flag -> config field, for the knobs of the classic hyperparameter studies
+_FLAGS = {
+    "--algo": ("algo", str, "algorithm (torchrl-safe algos lists them): " + ", ".join(sorted(ALGORITHMS))),
+    "--env": ("env", str, "task id (torchrl-safe envs lists them)"),
+    "--total-steps": ("total_steps", int, "environment steps of the run (rounded up to whole epochs)"),
+    "--steps-per-epoch": ("steps_per_epoch", int, "environment steps per epoch"),
+    "--num-envs": ("num_envs", int, "sub-envs stepped together"),
+    "--update-iters": ("update_iters", int, "passes over each epoch's data"),
+    "--minibatch-size": ("minibatch_size", int, "samples per gradient step"),
+    "--cost-limit": ("cost_limit", float, "limit d on the expected episode cost"),
+    "--lambda-lr": ("lambda_lr", float, "learning rate of the Lagrange multiplier"),
+    "--lambda-optimizer": ("lambda_optimizer", str, "adam (OmniSafe) or sgd"),
+    "--target-kl": ("target_kl", float, "PPO's KL early-stop threshold"),
+    "--actor-lr": ("actor_lr", float, "actor learning rate"),
+    "--critic-lr": ("critic_lr", float, "critics' learning rate"),
+    "--seed": ("seed", int, "seed"),
+    "--logger": ("logger", str, "csv, tensorboard or wandb"),
+    "--checkpoint-every": ("checkpoint_every", int, "epochs between checkpoints"),
+    "--threads": ("threads", int, "torch intra-op threads"),
+    "--eval-episodes": ("eval_episodes", int, "deterministic evaluation episodes at the end"),
+}
+
+
+def _configure_train(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, help="run directory (logs, config, checkpoints)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                   help="starting hyperparameters (omnisafe when not given)")
+    for flag, (field, typ, help_) in _FLAGS.items():
+        p.add_argument(flag, type=typ, default=None,
+                       help=f"{help_} (omnisafe preset: {getattr(_DEFAULTS, field)})")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any TrainConfig field, e.g. --set pid_kp=0.2 (fields: "
+                        + ", ".join(f.name for f in dataclasses.fields(TrainConfig)) + ")")
+    p.add_argument("--compile", action="store_true", default=None,
+                   help="torch.compile the loss module's gradient step instead of taking the fused step")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its last checkpoint (--total-steps extends it)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start afresh in an --out that holds a run (its config, logs and checkpoints are deleted)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-plot", action="store_true", help="do not write curves.png at the end")
+
+
+def _given(args: argparse.Namespace) -> dict:
+    """The config fields the command line sets explicitly (flags, then `--set`)."""
+    values = {}
+    for flag, (field, _, _) in _FLAGS.items():
+        value = getattr(args, flag[2:].replace("-", "_"))
+        if value is not None:
+            values[field] = value
+    if getattr(args, "compile", None):
+        values["compile"] = True
+    for item in args.set:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}.")
+        values[key.strip()] = parse_override(key.strip(), raw)
+    return values
+
+
+def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, list[str]]:
+    """The preset, then the flags, then `--set` overrides; returns the config and notes on what was adjusted."""
+    return config_from(args.preset or "omnisafe", _given(args))
+
+
+def _run_train(args) -> int:
+    from ..recipes.loop import OnPolicyRun, epoch_line
+
+    if args.resume and args.overwrite:
+        raise ValueError("--resume and --overwrite exclude each other.")
+    if args.resume:
+        if args.preset is not None:
+            raise ValueError("--resume continues the run as configured: --preset cannot change it.")
+        given = _given(args)
+        run = OnPolicyRun.resume(args.out, total_steps=given.pop("total_steps", None), progress=not args.no_progress,
+                                 expect=given)
+    else:
+        cfg, notes = config_from_args(args)
+        for note in notes:
+            print(f"note: {note}")
+        run = OnPolicyRun(cfg, args.out, progress=not args.no_progress, overwrite=args.overwrite)
+    start = run.epoch
+    history = run.train()
+    if args.no_progress:  # with the bar, the loop printed these as it went
+        for m in history[start:]:
+            print(epoch_line(m, run.num_epochs))
+    if not args.no_plot:
+        _plot([args.out], args.out / "curves.png")
+    return 0
+
+
+def _plot(run_dirs, out) -> None:
+    try:
+        from ..record.plot import plot_runs
+    except ImportError:
+        print("matplotlib is not installed (pip install 'torchrl-safe[plot]'): no plot written")
+        return
+    print(f"wrote {plot_runs(run_dirs, out)}")
+
+
+def _configure_evaluate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("checkpoint", type=Path, help="a run directory or its checkpoint (RUN_DIR/checkpoints/last.pt)")
+    p.add_argument("--episodes", type=int, default=10, help="full episodes")
+    p.add_argument("--seed", type=int, default=12345, help="seed of the evaluation env")
+    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
+
+
+def _run_evaluate(args) -> int:
+    from ..recipes.evaluate import evaluate_checkpoint
+    from ..recipes.loop import CHECKPOINT
+
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}.")
+    path = args.checkpoint / CHECKPOINT if args.checkpoint.is_dir() else args.checkpoint
+    result = evaluate_checkpoint(path, episodes=args.episodes, seed=args.seed, deterministic=not args.stochastic)
+    for k, ep in enumerate(result["episodes"]):
+        print(f"episode {k}: reward {ep['reward']:.2f} cost {ep['cost']:.1f} length {ep['length']}")
+    mean = result["mean"]
+    print(f"mean over {args.episodes}: reward {mean['reward']:.2f} cost {mean['cost']:.2f} "
+          f"length {mean['length']:.0f}")
+    return 0
+
+
+def _configure_plot(p: argparse.ArgumentParser) -> None:
+    p.add_argument("runs", nargs="+", type=Path, help="run directories (seeds of one setting are averaged)")
+    p.add_argument("--out", type=Path, default=Path("curves.png"), help="PNG file to write")
+    p.add_argument("--title", default=None, help="figure title (default: algorithm, task and seeds)")
+
+
+def _run_plot(args) -> int:
+    from ..record.plot import plot_runs
+
+    print(f"wrote {plot_runs(args.runs, args.out, title=args.title)}")
+    return 0
+
+
+def _configure_algos(p: argparse.ArgumentParser) -> None:
+    pass
+
+
+def _run_algos(args) -> int:
+    width = max(map(len, ALGORITHMS))
+    for name in sorted(ALGORITHMS):
+        a = ALGORITHMS[name]
+        print(f"{name:<{width}}  {a.multiplier:<8}  {a.description}")
+    return 0
+
+
+COMMANDS = (
+    ("algos", _configure_algos, _run_algos, "list the algorithms of train --algo"),
+    ("train", _configure_train, _run_train, "train a safe-RL agent (--algo: ppo_lag, ppo_pid, cpo, ip3o, ...)"),
+    ("evaluate", _configure_evaluate, _run_evaluate, "deterministic evaluation of a checkpoint"),
+    ("plot", _configure_plot, _run_plot, "reward / cost / multiplier curves of run directories"),
+)

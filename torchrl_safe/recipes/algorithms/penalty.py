@@ -1,0 +1,79 @@
+"""The penalty methods: `ip3o` (CELU penalty, Hazra, Dasgupta, Dey 2025) and `p3o` (ReLU, Zhang et al. 2022).
+
+Each trains `CELUPenaltyLoss` (`penalty="celu"` or `"relu"`) with the PPO
+family's minibatch passes and KL early stop. There is no multiplier controller:
+the penalty weight `penalty_eta` is fixed, and the loss takes the epoch's
+`ConstraintFeedback.episode_cost` (`J_C`) at the start of each update. A hook logs
+the penalty at the update's start (`penalty_start`: ratio 1 and a centred cost
+advantage give `L_C = J_C - d`, so the penalty is `eta * sum_i f(J_Ci - d_i)`).
+
+The IP3O release's hyperparameters are the `ip3o` preset
+(`torchrl-safe train --algo ip3o --preset ip3o`).
+
+>>> from torchrl_safe.recipes.algorithms.penalty import IP3O, P3O
+>>> IP3O.multiplier, P3O.multiplier
+('none', 'none')
+"""
+
+from __future__ import annotations
+
+from ..algorithm import Algorithm, EpochHook
+from .ppo import make_ppo_updater, shared_loss_kwargs
+
+__all__ = ["IP3O", "P3O", "ALGORITHMS", "make_penalty_loss", "PenaltyStartHook"]
+
+
+def make_penalty_loss(penalty: str):
+    """A `make_loss`: `CELUPenaltyLoss` with the config's penalty settings.
+
+    Args:
+        penalty: `"celu"` (IP3O) or `"relu"` (P3O).
+    """
+
+    def make_loss(cfg, nets, num_costs: int):
+        from ...objectives import CELUPenaltyLoss
+
+        if penalty == "relu" and cfg.penalty_cut_h is not None:
+            raise ValueError("penalty_cut_h is the CELU's cut (ip3o); p3o's ReLU has none.")
+        return CELUPenaltyLoss(
+            nets.actor, nets.critic, nets.cost_critic, num_constraints=num_costs, cost_limit=cfg.cost_limit,
+            penalty=penalty, alpha=cfg.celu_alpha, eta=cfg.penalty_eta,
+            clip_cost_ratio=cfg.penalty_clip_ratio, horizon_factor=cfg.penalty_horizon_factor,
+            cut_h=cfg.penalty_cut_h, **shared_loss_kwargs(cfg),
+        )
+
+    return make_loss
+
+
+def _penalty_updater(cfg, nets, loss, optimizer):
+    return make_ppo_updater(cfg, nets, loss, optimizer,
+                            apply_feedback=lambda feedback: loss.set_episode_cost(feedback.episode_cost))
+
+
+class PenaltyStartHook(EpochHook):
+    """Logs `penalty_start = eta * sum_i f(J_Ci - d_i)`, the penalty at the update's start."""
+
+    name = "penalty"
+
+    def __init__(self, loss):
+        self.loss = loss
+
+    def before_update(self, batch, feedback):
+        import torch
+
+        with torch.no_grad():
+            gap = feedback.episode_cost - feedback.cost_limit
+            start = self.loss.eta * self.loss.penalty_function(gap.to(self.loss.eta.device)).sum()
+        return {"penalty_start": float(start)}
+
+
+def _hooks(cfg, env, loss):
+    return [PenaltyStartHook(loss)]
+
+
+IP3O = Algorithm("ip3o", "IP3O: PPO with a CELU penalty on the cost surrogate (Hazra, Dasgupta, Dey 2025)",
+                 make_penalty_loss("celu"), _penalty_updater, make_hooks=_hooks, tags=("penalty",))
+P3O = Algorithm("p3o", "P3O: PPO with a ReLU penalty on the cost surrogate (Zhang et al. 2022)",
+                make_penalty_loss("relu"), _penalty_updater, make_hooks=_hooks, tags=("penalty",))
+
+ALGORITHMS = (IP3O, P3O)

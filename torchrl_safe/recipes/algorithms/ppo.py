@@ -1,0 +1,97 @@
+"""The PPO family: `ppo`, `ppo_lag` and `ppo_pid`.
+
+All three train `ClipPPOLagLoss` (Schulman et al. 2017; Ray et al. 2019) with
+minibatch passes and OmniSafe's KL early stop (`PPOUpdater`, or its fused form
+`FusedPPOUpdater` where that is the same math). They differ only in the
+multiplier: `ppo` keeps `lam = 0` (the cost critic still learns), `ppo_lag` steps
+a gradient multiplier, `ppo_pid` a PID controller (Stooke et al. 2020). The
+epoch's `ConstraintFeedback.multiplier` is written into the loss at the start of
+each update.
+
+Heavy imports (torch, the losses) sit inside the builders: importing the
+algorithm table stays cheap for the command line.
+
+>>> from torchrl_safe.recipes.algorithms.ppo import PPO_LAG
+>>> PPO_LAG.name, PPO_LAG.multiplier
+('ppo_lag', 'lagrange')
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..algorithm import Algorithm
+
+__all__ = ["PPO", "PPO_LAG", "PPO_PID", "ALGORITHMS", "shared_loss_kwargs", "penalty_normalization",
+           "make_lagrangian_loss", "make_ppo_updater"]
+
+
+def shared_loss_kwargs(cfg) -> dict[str, Any]:
+    """The settings every loss of the loop shares (OmniSafe's: l2 critic losses with the L2
+    parameter penalty, no entropy by default).
+
+    Advantages are normalised once per epoch over the whole batch by the loop
+    (OmniSafe), so the loss's per-minibatch normalisations are off; the networks
+    are called as modules (`functional=False`: no target networks, no parameter
+    swapping per call).
+    """
+    return dict(
+        clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, entropy_bonus=cfg.entropy_coeff > 0,
+        loss_critic_type="l2", normalize_advantage=False, cost_advantage_normalization="none",
+        functional=False, critic_l2_coeff=cfg.critic_l2_coeff,
+    )
+
+
+def penalty_normalization(cfg, multiplier: str) -> str:
+    """The loss's `penalty_normalization`: the PID controller's `pid_sum_norm`/`pid_diff_norm`
+    (OmniSafe's CPPOPID), else `cfg.penalty_normalization`."""
+    if multiplier == "pid":
+        return "diff" if cfg.pid_diff_norm else "sum" if cfg.pid_sum_norm else "none"
+    return cfg.penalty_normalization
+
+
+def make_lagrangian_loss(cfg, nets, num_costs: int, multiplier: str = "lagrange"):
+    """`ClipPPOLagLoss` over `nets` with the loop's shared settings."""
+    from ...objectives import ClipPPOLagLoss
+
+    return ClipPPOLagLoss(
+        nets.actor, nets.critic, nets.cost_critic, num_constraints=num_costs,
+        penalty_normalization=penalty_normalization(cfg, multiplier), cost_surrogate=cfg.cost_surrogate,
+        **shared_loss_kwargs(cfg),
+    )
+
+
+def set_multiplier(loss):
+    """The feedback a Lagrangian loss takes: `loss.set_multiplier(feedback.multiplier)`."""
+    return lambda feedback: loss.set_multiplier(feedback.multiplier)
+
+
+def make_ppo_updater(cfg, nets, loss, optimizer, apply_feedback=None):
+    """Minibatch passes with KL early stop; fused (`torchrl_safe.recipes.fused`) where it is the same math."""
+    from ..fused import FusedPPOUpdater
+    from ..updaters import PPOUpdater
+
+    kwargs = dict(
+        clip_groups=[list(nets.actor.parameters()), list(nets.critic.parameters()),
+                     list(nets.cost_critic.parameters())],
+        update_iters=cfg.update_iters, minibatch_size=cfg.minibatch_size, target_kl=cfg.target_kl,
+        max_grad_norm=cfg.max_grad_norm, apply_feedback=apply_feedback or set_multiplier(loss),
+    )
+    fused = None
+    if cfg.fused_update and not cfg.compile:
+        fused = FusedPPOUpdater.build(loss, nets.policy_head, optimizer, **kwargs)
+    return fused or PPOUpdater(loss, nets.policy_head, optimizer, compile=cfg.compile, **kwargs)
+
+
+def _pid_loss(cfg, nets, num_costs):
+    return make_lagrangian_loss(cfg, nets, num_costs, multiplier="pid")
+
+
+PPO = Algorithm("ppo", "PPO, unconstrained (the multiplier stays 0; the cost critic still learns)",
+                make_lagrangian_loss, make_ppo_updater)
+PPO_LAG = Algorithm("ppo_lag", "PPO-Lagrangian: gradient multiplier (Ray et al. 2019)",
+                    make_lagrangian_loss, make_ppo_updater, multiplier="lagrange")
+PPO_PID = Algorithm("ppo_pid", "PPO with the PID Lagrangian (Stooke et al. 2020)",
+                    _pid_loss, make_ppo_updater, multiplier="pid")
+
+ALGORITHMS = (PPO, PPO_LAG, PPO_PID)

@@ -1,0 +1,86 @@
+"""Evaluation of a policy: whole episodes on a fresh env, with the training env's statistics frozen.
+
+`evaluate_policy` takes the networks in memory (the end-of-run evaluation uses
+the actor being trained); `evaluate_checkpoint` loads them from a checkpoint
+(with `weights_only=True`).
+
+>>> from torchrl_safe.recipes.evaluate import evaluate_checkpoint  # torchrl-safe evaluate RUN_DIR
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from ..envs.cost_spec import EPISODE_COST_KEY, EPISODE_REWARD_KEY
+from .build import make_training_env
+from .checkpoint import CheckpointError, load_checkpoint
+from .config import TrainConfig
+from .models import GaussianPolicy, Networks, make_networks
+from .registry import get_algorithm
+
+__all__ = ["evaluate_policy", "evaluate_checkpoint"]
+
+
+def evaluate_policy(nets: Networks, cfg: TrainConfig, episodes: int = 10, seed: int = 12345,
+                    deterministic: bool = True, env_state: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Per-episode reward, cost and length of `nets`' policy over `episodes` full episodes, with their means.
+
+    Args:
+        nets: the networks (only the actor is used).
+        cfg: the run's config (task, transforms, time limit).
+        episodes: number of full episodes.
+        seed: seed of the evaluation env (distinct from training seeds by default).
+        deterministic: act with the mean action (`ExplorationType.DETERMINISTIC`).
+        env_state: the training env's transform state (observation statistics, Sauté
+            budget), loaded and frozen in the evaluation env.
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive int, got {episodes!r}.")
+    env = make_training_env(cfg, get_algorithm(cfg.algo), num_envs=1)
+    try:
+        if env_state is not None:
+            env.transform.load_state_dict(env_state)
+        for transform in env.transform:
+            if hasattr(transform, "freeze"):
+                transform.freeze()
+        env.set_seed(seed)
+        policy = GaussianPolicy(nets.head)
+        limit = env.base_env.max_episode_steps
+        rows = []
+        exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+        with torch.no_grad(), set_exploration_type(exploration):
+            for _ in range(episodes):
+                td = env.rollout(limit, policy, break_when_any_done=True)
+                nxt = td["next"]
+                rows.append({"reward": float(nxt[EPISODE_REWARD_KEY][-1].sum()),
+                             "cost": float(nxt[EPISODE_COST_KEY][-1].sum()), "length": int(td.shape[0])})
+    finally:
+        env.close()
+    mean = {k: sum(r[k] for r in rows) / len(rows) for k in ("reward", "cost", "length")}
+    return {"episodes": rows, "mean": mean, "config": cfg.to_dict()}
+
+
+def evaluate_checkpoint(path: str | Path, episodes: int = 10, seed: int = 12345,
+                        deterministic: bool = True) -> dict[str, Any]:
+    """`evaluate_policy` of the actor in a checkpoint (`RUN_DIR/checkpoints/last.pt`)."""
+    state = load_checkpoint(path)
+    try:
+        cfg = TrainConfig.from_dict(state["config"])
+        actor_state = state["actor"]
+        env_state = state["env_transform"]
+    except (KeyError, TypeError, ValueError) as err:
+        raise CheckpointError(f"{path} is not a training checkpoint of the recipes ({err}).") from None
+
+    probe = make_training_env(cfg, get_algorithm(cfg.algo), num_envs=1)
+    obs_dim, act_dim = probe.observation_spec["observation"].shape[-1], probe.action_spec.shape[-1]
+    probe.close()
+    nets = make_networks(obs_dim, act_dim, 1, cfg.hidden_sizes, cfg.activation, cfg.init_log_std)
+    try:
+        nets.actor.load_state_dict(actor_state)
+    except RuntimeError as err:
+        raise CheckpointError(f"{path}: the actor's weights do not fit its config ({str(err).splitlines()[0]}).") from None
+    return evaluate_policy(nets, cfg, episodes, seed, deterministic, env_state)

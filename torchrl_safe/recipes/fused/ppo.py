@@ -1,0 +1,188 @@
+"""`FusedPPOUpdater`: `PPOUpdater`'s gradient step with the three networks packed into one.
+
+Where it is the same math (`FusedPPOUpdater.same_math`: a plain `ClipPPOLagLoss`
+with a Gaussian head and l2 critic losses, no entropy bonus, no value clipping,
+no per-minibatch normalisation; MLPs of equal widths on one observation key; a
+default `torch.optim.Adam` with one clip group per network), the actor's mean
+MLP, its log std and both critics run as one batched MLP (`PackedMLPs`) and the
+clipped Adam step is taken on the packed buffer (`PackedAdam`). The passes, the
+KL early stop and the metric names are `PPOUpdater`'s; a test checks a whole
+epoch equal to the loss-module update.
+
+The backward pass is written out (`PackedMLPs.backward` and the chain rule in
+`FusedPPOUpdater.step`) rather than taken by autograd over the packed forward:
+`benchmarks/fused_backward.py` measures both in the same process, and the
+written-out pass is clearly faster (see docs/performance.md for the figures), so
+it is kept despite being longer.
+
+>>> from torchrl_safe.recipes.fused import FusedPPOUpdater  # built by make_ppo_updater where it applies
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+
+from ..models import _LOG_SQRT_2PI, GaussianHead
+from ..updaters.ppo import PPOUpdater, update_metric_names
+from .packed_adam import PackedAdam
+from .packed_mlp import PackedMLPs
+
+__all__ = ["FusedPPOUpdater", "surrogate_and_grad", "clip_bounds"]
+
+
+def clip_bounds(loss) -> tuple[float, float]:
+    """The log-ratio clip `(log(1 - eps_low), log(1 + eps_high))` of a `ClipPPOLoss` (symmetric or not)."""
+    buffers = dict(loss.named_buffers(recurse=False))
+    if "clip_epsilon" in buffers:
+        low = high = float(buffers["clip_epsilon"])
+    else:
+        low, high = float(buffers["clip_epsilon_low"]), float(buffers["clip_epsilon_high"])
+    return math.log1p(-low), math.log1p(high)
+
+
+def surrogate_and_grad(loss, ratio, clipped_ratio, reward_adv, cost_adv):
+    """`ClipPPOLagLoss`'s per-sample policy surrogate `[*B, 1]` and its derivative in the log-ratio.
+
+    With `ratio = exp(w)` and `clipped_ratio = exp(clamp(w))`, `d min(r a, c a) / d w`
+    is `a r` where `r a <= c a` and 0 elsewhere, and `d max(r a, c a) / d w` is `a r`
+    where `r a >= c a`: the clipped branch carries a gradient only inside the
+    clamp, where it equals the unclipped one (autograd splits ties in halves,
+    which sum to the same). `combine` is linear, so the pessimistic surrogate's
+    gradient is `combine` of its parts' gradients. Tested equal to autograd through
+    the loss's forward.
+    """
+    if loss.cost_surrogate == "mixed":
+        adv = loss.mixed_advantage(reward_adv, cost_adv)
+        unclipped, clipped = ratio * adv, clipped_ratio * adv
+        return torch.minimum(unclipped, clipped), (unclipped <= clipped) * unclipped
+    r_unclipped, r_clipped = ratio * reward_adv, clipped_ratio * reward_adv
+    c_unclipped, c_clipped = ratio * cost_adv, clipped_ratio * cost_adv
+    gain = loss.combine(torch.minimum(r_unclipped, r_clipped), torch.maximum(c_unclipped, c_clipped))
+    return gain, loss.combine((r_unclipped <= r_clipped) * r_unclipped, (c_unclipped >= c_clipped) * c_unclipped)
+
+
+class FusedPPOUpdater(PPOUpdater):
+    """`PPOUpdater` with the packed gradient step (see the module docstring); same arguments.
+
+    Build it with `FusedPPOUpdater.build`, which returns `None` where the packed
+    step would not be the same math.
+    """
+
+    @staticmethod
+    def same_math(loss, policy_head) -> bool:
+        """Whether the packed step computes exactly what `loss` does (the loss and head side)."""
+        from ...objectives import ClipPPOLagLoss
+
+        obs_keys = [list(m.in_keys) for m in (policy_head, loss.critic_network, loss.cost_critic_network)]
+        return (
+            type(loss) is ClipPPOLagLoss
+            and isinstance(getattr(policy_head, "module", None), GaussianHead)
+            and len(obs_keys[0]) == 1 and obs_keys[1] == obs_keys[2] == obs_keys[0]
+            and not loss.entropy_bonus
+            and loss.critic_coeff is not None
+            and not loss.clip_value
+            and not loss.functional
+            and not loss.normalize_advantage
+            and loss.cost_advantage_normalization == "none"
+            and loss.reduction == "mean"
+            and loss.loss_critic_type == "l2"
+        )
+
+    @classmethod
+    def build(cls, loss, policy_head, optimizer, *, clip_groups, **kwargs) -> "FusedPPOUpdater | None":
+        """The fused updater, or `None` where the loss, the networks or the optimiser cannot be packed."""
+        if not cls.same_math(loss, policy_head):
+            return None
+        head = policy_head.module
+        try:
+            packed = PackedMLPs([head.mean, loss.critic_network.module, loss.cost_critic_network.module],
+                                extras=[[head.log_std], [], []])
+        except TypeError:
+            return None
+        if PackedAdam.unsupported(optimizer, packed) is not None:
+            return None
+        groups = {frozenset(map(id, g)) for g in clip_groups}
+        if groups != {frozenset(map(id, packed.parameters(k))) for k in range(packed.members)}:
+            return None  # the packed step clips per network: only when the clip groups are the networks
+        return cls(loss, policy_head, optimizer, clip_groups=clip_groups, packed=packed, **kwargs)
+
+    def __init__(self, loss, policy_head, optimizer, *, clip_groups, packed: PackedMLPs, **kwargs):
+        super().__init__(loss, policy_head, optimizer, clip_groups, **kwargs)
+        self.packed = packed
+        self.adam = PackedAdam(optimizer, packed, self.max_grad_norm)
+        self._log_std, self._log_std_grad = packed.extra(0), packed.extra_grad(0)
+        names = ["loss_objective", "loss_critic", "loss_cost_critic", "clip_fraction"]
+        if loss.critic_l2_coeff:
+            names.insert(3, "loss_critic_l2")
+        if set(names) != set(update_metric_names(loss)):  # one set of names on both paths
+            raise AssertionError(f"fused metrics {names} differ from the loss's {update_metric_names(loss)}.")
+        self.metric_names = names
+
+    def begin_epoch(self, flat: TensorDictBase) -> torch.Tensor:
+        """Take over the optimiser's state, read the loss's constants, and put the columns the step
+        reads side by side in one `[N, F]` tensor (one gather per minibatch)."""
+        self.adam.sync()
+        self._clip = clip_bounds(self.loss)
+        self._critic_coeffs = (float(self.loss.critic_coeff), float(self.loss.cost_critic_coeff))
+        keys = self.loss.tensor_keys
+        names = [self.policy_head.in_keys[0], keys.action, keys.sample_log_prob, keys.advantage,
+                 keys.cost_advantage, keys.value_target, keys.cost_value_target]
+        columns = [flat.get(k).reshape(flat.numel(), -1) for k in names]
+        self._columns, start = [], 0
+        for c in columns:
+            self._columns.append(slice(start, start + c.shape[-1]))
+            start += c.shape[-1]
+        return torch.cat(columns, -1)
+
+    @torch.inference_mode()  # no autograd anywhere in the step: skip its bookkeeping (about 10% faster)
+    def step(self, data: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """One gradient step on the packed networks; returns the values of `metric_names`.
+
+        Forward: the three networks as one batched MLP. The policy term and its
+        gradient are `surrogate_and_grad`; the critic terms are the l2 loss (and the
+        L2 parameter penalty). The backward pass (Gaussian log-density, then the
+        networks) is written out: no autograd graph.
+        """
+        loss, packed = self.loss, self.packed
+        minibatch = data.index_select(0, idx)
+        obs, action, log_prob_old, adv, cost_adv, value_target, cost_value_target = (
+            minibatch[:, c] for c in self._columns)
+        out, cache = packed.forward(obs)
+        act_dim, num_costs = packed.out_features[0], packed.out_features[2]
+        loc = out[0, :, :act_dim]
+        log_std = self._log_std
+        inv_scale = (-log_std).exp()
+        z = (action - loc) * inv_scale
+        z2 = z * z
+        log_prob = (-0.5 * z2 - log_std).sum(-1, keepdim=True) - act_dim * _LOG_SQRT_2PI
+        log_weight = log_prob - log_prob_old
+        clipped = log_weight.clamp(*self._clip)
+        ratio, clipped_ratio = log_weight.exp(), clipped.exp()
+        value_error = out[1, :, :1] - value_target
+        cost_value_error = out[2, :, :num_costs] - cost_value_target
+        gain, d_gain = surrogate_and_grad(loss, ratio, clipped_ratio, adv, cost_adv)
+        critic_coeff, cost_critic_coeff = self._critic_coeffs
+        terms = [
+            -gain.mean(),
+            critic_coeff * value_error.square().mean(),
+            cost_critic_coeff * cost_value_error.square().mean(),
+        ]
+        l2 = loss.critic_l2_coeff
+        if l2:  # l2 * sum(theta^2) over the critics: their rows of the packed buffer (the padding is 0)
+            terms.append(l2 * packed.data[1:].square().sum())
+        terms.append((clipped != log_weight).float().mean())  # the clip fraction
+        # the chain rule, written out: loss terms -> log-density -> (loc, log std) and the values
+        d_log_prob = d_gain.mul_(-1.0 / len(obs))
+        grad_out = torch.zeros_like(out)
+        grad_out[0, :, :act_dim] = d_log_prob * z * inv_scale  # d log N(a; loc, s) / d loc = z / s
+        torch.mul(value_error, 2 * critic_coeff / value_error.numel(), out=grad_out[1, :, :1])
+        torch.mul(cost_value_error, 2 * cost_critic_coeff / cost_value_error.numel(), out=grad_out[2, :, :num_costs])
+        packed.backward(grad_out, cache)
+        if l2:
+            packed.grad[1:].add_(packed.data[1:], alpha=2 * l2)
+        torch.sum(d_log_prob * (z2 - 1), 0, out=self._log_std_grad)  # d / d log s = z^2 - 1
+        self.adam.step()
+        return torch.stack(terms)

@@ -1,0 +1,372 @@
+"""The shared on-policy loop, read top to bottom in `OnPolicyRun.train`:
+
+    Collector (new episodes each epoch) -> finite check -> episode statistics
+      -> ConstraintFeedback (J_C, d, J_C - d, the controller's lam) -> hooks.before_update
+      -> reward and cost GAE -> updater.update(batch, feedback) -> finite check
+      -> hooks.after_update -> logs -> checkpoint
+
+The parts come from `torchrl_safe.recipes.build.build_run`; the loop reads no
+config field. A run that goes non-finite (an observation, a loss, a parameter)
+stops with `NonFiniteError` naming what and the epoch, before its checkpoint is
+overwritten. A resumed run is bit-identical to the uninterrupted one at any epoch
+boundary: every epoch starts new episodes from seeds of the run's seed and the
+epoch, and the checkpoint holds everything else (networks, optimiser, controller,
+episode window, observation statistics, hooks' state, RNG states).
+
+Examples:
+    >>> from torchrl_safe.recipes import OnPolicyRun, TrainConfig
+    >>> cfg = TrainConfig(algo="ppo_lag", env="SafetySwimmerVelocity-v1", total_steps=400,
+    ...                   steps_per_epoch=200, num_envs=2, update_iters=2, minibatch_size=100,
+    ...                   max_episode_steps=50)
+    >>> import tempfile
+    >>> run = OnPolicyRun(cfg, tempfile.mkdtemp(), progress=False)
+    >>> history = run.train()
+    >>> len(history), history[-1]["epoch"], history[-1]["env_steps"]
+    (2, 2, 400)
+    >>> {"episode_cost", "lagrange_multiplier", "kl", "loss_objective"} <= set(history[-1])
+    True
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.record.loggers import get_logger
+
+from ..envs.cost_spec import COST_KEY, EPISODE_COST_KEY, EPISODE_REWARD_KEY
+from ..record.progress import progress_bar
+from .build import RunParts, build_run, episode_seed
+from .checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from .config import TrainConfig
+from .evaluate import evaluate_policy
+from .feedback import ConstraintFeedback
+
+__all__ = ["OnPolicyRun", "NonFiniteError", "episode_statistics", "normalize_advantages", "CHECKPOINT",
+           "LOG_NAME", "epoch_line"]
+
+CHECKPOINT = Path("checkpoints") / "last.pt"
+LOG_NAME = "train"
+
+
+class NonFiniteError(RuntimeError):
+    """Training went non-finite; the message names what and the epoch, and where the last good checkpoint is."""
+
+
+def episode_statistics(batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    """Rewards, costs and lengths of the episodes that end in `batch`."""
+    nxt = batch.get("next")
+    done = nxt.get("done").reshape(batch.batch_size)
+    return {
+        "reward": nxt.get(EPISODE_REWARD_KEY)[done].sum(-1),
+        "cost": nxt.get(EPISODE_COST_KEY)[done],
+        "length": nxt.get("step_count")[done].squeeze(-1).float(),
+    }
+
+
+def normalize_advantages(batch: TensorDictBase, loss) -> None:
+    """Standardise the reward advantage and centre the cost advantage over the whole epoch (OmniSafe)."""
+    keys = loss.tensor_keys
+    adv = batch.get(keys.advantage)
+    batch.set(keys.advantage, (adv - adv.mean()) / (adv.std() + 1e-8))
+    cost_adv = batch.get(keys.cost_advantage)
+    dims = tuple(range(cost_adv.ndim - 1))
+    batch.set(keys.cost_advantage, cost_adv - cost_adv.mean(dims, keepdim=True))
+
+
+def epoch_line(metrics: dict[str, Any], num_epochs: int) -> str:
+    """One line per epoch: reward, cost (or "no episode finished"), multiplier, KL, speed."""
+    if "episode_reward" in metrics:
+        episodes = f"reward {metrics['episode_reward']:.2f} cost {metrics['episode_cost']:.2f}"
+    else:
+        episodes = "no episode finished"
+    return (f"epoch {metrics['epoch']}/{num_epochs} steps {metrics['env_steps']} {episodes} "
+            f"lam {metrics['lagrange_multiplier']:.4f} kl {metrics['kl']:.4f} steps/s {metrics['env_steps_per_s']:.0f}")
+
+
+class _Ticking(TensorDictModuleBase):
+    """The rollout policy, advancing the progress bar every `every` calls (`num_envs` env steps per call)."""
+
+    def __init__(self, policy: TensorDictModuleBase, bar, num_envs: int, every: int):
+        super().__init__()
+        self.policy, self.bar, self.num_envs, self.every = policy, bar, num_envs, every
+        self.in_keys, self.out_keys = policy.in_keys, policy.out_keys
+        self.calls = 0
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self.calls += 1
+        if self.calls % self.every == 0:
+            self.bar.update(self.every * self.num_envs)
+        return self.policy(tensordict)
+
+
+def _truncate_csv_logs(scalars: Path, env_steps: int) -> None:
+    """Drop the CSV rows logged after `env_steps` (a run killed after its last checkpoint logged them)."""
+    if not scalars.is_dir():
+        return
+    for path in scalars.glob("*.csv"):
+        with open(path, newline="") as f:
+            rows = [r for r in csv.reader(f) if len(r) == 2 and int(float(r[0])) <= env_steps]
+        with open(path, "w", newline="") as f:
+            csv.writer(f).writerows(rows)
+
+
+def _claim_run_dir(run_dir: Path, overwrite: bool) -> None:
+    """Refuse (or, with `overwrite`, clear) a directory that already holds a run."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ValueError(f"the run directory {run_dir} is a file.")
+    for parent in run_dir.parents:
+        if parent.exists() and not parent.is_dir():
+            raise ValueError(f"the run directory {run_dir} is under a file ({parent}).")
+    held = [p for p in (run_dir / "config.json", run_dir / CHECKPOINT.parent, run_dir / LOG_NAME,
+                        run_dir / "curves.png") if p.exists()]
+    if not held:
+        return
+    if not overwrite:
+        raise FileExistsError(
+            f"{run_dir} already holds a run ({', '.join(p.name for p in held)}): resume it (--resume), "
+            "start it afresh (--overwrite), or choose another directory."
+        )
+    for path in held:
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+
+
+class OnPolicyRun:
+    """One training run: the built parts, the run directory, the logger and the checkpoints.
+
+    Args:
+        cfg: the run's hyperparameters.
+        run_dir: where `config.json`, the logs (`train/scalars/*.csv` for the CSV
+            logger), `checkpoints/last.pt` and `curves.png` go.
+        progress: show a progress bar (env steps) and one line per epoch.
+        overwrite: start afresh in a `run_dir` that holds a run, deleting its
+            config, logs and checkpoints. Without it such a `run_dir` is refused.
+
+    Everything is built (and every config error raised) before `run_dir` is
+    created. Continue a run with `OnPolicyRun.resume`.
+    """
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, progress: bool = True, overwrite: bool = False,
+                 _state: dict[str, Any] | None = None):
+        self.run_dir = Path(run_dir)
+        if _state is None:
+            _claim_run_dir(self.run_dir, overwrite)
+        self.parts: RunParts = build_run(cfg)
+        self.cfg = cfg
+        self.progress = progress
+        self.epoch = 0
+        self.env_steps = 0
+        self.history: list[dict[str, float]] = []
+        self._rng_to_restore = None
+        if _state is not None:
+            self._load_state_dict(_state)
+            _truncate_csv_logs(self.run_dir / LOG_NAME / "scalars", self.env_steps)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        cfg.save(self.run_dir / "config.json")
+        self.logger = get_logger(cfg.logger, logger_name=str(self.run_dir), experiment_name=LOG_NAME)
+
+    @classmethod
+    def resume(cls, run_dir: str | Path, total_steps: int | None = None, progress: bool = True,
+               expect: dict[str, Any] | None = None) -> "OnPolicyRun":
+        """Continue the run in `run_dir` from `checkpoints/last.pt`, exactly where it stopped.
+
+        Args:
+            run_dir: a run directory.
+            total_steps: extend (or keep) the run's budget; it may not drop below the steps done.
+            progress: as for the constructor.
+            expect: config fields the caller expects the run to have (e.g. the flags of
+                `train --resume`); any that differ from the run's are refused, naming them.
+        """
+        run_dir = Path(run_dir)
+        state = load_checkpoint(run_dir / CHECKPOINT)
+        try:
+            cfg = TrainConfig.from_dict(state["config"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise CheckpointError(f"{run_dir / CHECKPOINT} holds no valid config ({err}).") from None
+        conflicts = {k: (v, getattr(cfg, k)) for k, v in (expect or {}).items()
+                     if k != "total_steps" and getattr(cfg, k) != v}
+        if conflicts:
+            said = ", ".join(f"{k}={v!r} (the run has {have!r})" for k, (v, have) in conflicts.items())
+            raise ValueError(f"--resume continues the run as configured; these differ from it: {said}. "
+                             "Start a new run (another --out, or --overwrite) to change them.")
+        if total_steps is not None and total_steps != cfg.total_steps:
+            if total_steps < state["env_steps"]:
+                raise ValueError(f"total_steps ({total_steps}) is below the steps the run has done "
+                                 f"({state['env_steps']}).")
+            cfg = TrainConfig.from_dict({**cfg.to_dict(), "total_steps": total_steps})
+        return cls(cfg, run_dir, progress=progress, _state=state)
+
+    @property
+    def num_epochs(self) -> int:
+        return self.parts.num_epochs
+
+    # -- state ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """The whole training state, as plain tensors and values (see `torchrl_safe.recipes.checkpoint`)."""
+        p = self.parts
+        return {
+            "config": self.cfg.to_dict(),
+            "algo": self.cfg.algo,
+            "epoch": self.epoch,
+            "env_steps": self.env_steps,
+            "loss": p.loss.state_dict(),
+            "actor": p.nets.actor.state_dict(),
+            "optimizer": p.optimizer.state_dict(),
+            "controller": p.controller.state_dict() if p.controller is not None else None,
+            "window": p.window.state_dict(),
+            "env_transform": p.env.transform.state_dict(),
+            "hooks": {h.name: h.state_dict() for h in p.hooks},
+            "history": self.history,
+            "rng": rng_state(),
+        }
+
+    def _load_state_dict(self, state: dict[str, Any]) -> None:
+        p = self.parts
+        try:
+            p.loss.load_state_dict(state["loss"])
+            p.optimizer.load_state_dict(state["optimizer"])
+            if p.controller is not None:
+                p.controller.load_state_dict(state["controller"])
+            p.window.load_state_dict(state["window"])
+            p.env.transform.load_state_dict(state["env_transform"])
+            for hook in p.hooks:
+                hook.load_state_dict(state["hooks"][hook.name])
+            self.epoch, self.env_steps = int(state["epoch"]), int(state["env_steps"])
+            self.history = list(state["history"])
+            self._rng_to_restore = state["rng"]
+        except (KeyError, RuntimeError, TypeError, ValueError) as err:
+            raise CheckpointError(f"the checkpoint does not fit a {self.cfg.algo} run on {self.cfg.env} "
+                                  f"({type(err).__name__}: {str(err).splitlines()[0][:200]}).") from None
+
+    def save(self) -> Path:
+        path = self.run_dir / CHECKPOINT
+        save_checkpoint(path, self.state_dict())
+        return path
+
+    # -- the loop ------------------------------------------------------------------------
+    def train(self) -> list[dict[str, float]]:
+        """Run the remaining epochs; returns the per-epoch metrics of the whole run."""
+        p = self.parts
+        remaining = self.num_epochs - self.epoch
+        if remaining <= 0:
+            return self.history
+        num_envs = max(1, p.env.batch_size.numel())
+        bar = progress_bar(total=self.num_epochs * p.steps_per_epoch, desc=f"{self.cfg.algo} {self.cfg.env}",
+                           disable=not self.progress)
+        bar.update(self.env_steps)
+        policy = _Ticking(p.rollout_policy, bar, num_envs, every=max(1, p.steps_per_epoch // num_envs // 50))
+        # Building the collector resets the env (which feeds the observation statistics) and may draw
+        # from the RNG: the env's and the RNG's state are put back afterwards (the checkpoint's on resume).
+        env_state = {k: v.clone() for k, v in p.env.transform.state_dict().items()}
+        rng = self._rng_to_restore if self._rng_to_restore is not None else rng_state()
+        self._rng_to_restore = None
+        collector = Collector(
+            p.env, policy, frames_per_batch=p.steps_per_epoch, total_frames=remaining * p.steps_per_epoch,
+            reset_at_each_iter=True,  # every epoch starts new episodes (OmniSafe), so resume is exact
+            auto_register_policy_transforms=False, device=p.env.device,
+            trust_policy=True,  # the GaussianPolicy writes exactly its declared keys: skip the checks
+            track_traj_ids=False,  # GAE reads the done flags; trajectory ids are not used
+        )
+        p.env.transform.load_state_dict(env_state)
+        set_rng_state(rng)
+        p.env.set_seed(episode_seed(p.seed, self.epoch, num_envs))
+        try:
+            t_start = time.perf_counter()
+            for batch in collector:
+                bar.update(self.env_steps + p.steps_per_epoch - bar.n)  # the ticks' remainder
+                rollout_time = time.perf_counter() - t_start
+                metrics = self._epoch(batch)
+                metrics["rollout_time"] = rollout_time
+                metrics["update_time"] = time.perf_counter() - t_start - rollout_time
+                metrics["env_steps_per_s"] = p.steps_per_epoch / (time.perf_counter() - t_start)
+                self._log(metrics)
+                if self.progress:
+                    bar.write(epoch_line(metrics, self.num_epochs))
+                if self.epoch % p.checkpoint_every == 0 or self.epoch == self.num_epochs:
+                    self.save()
+                p.env.set_seed(episode_seed(p.seed, self.epoch, num_envs))  # the next epoch's resets
+                policy.calls = 0
+                t_start = time.perf_counter()
+        finally:
+            bar.close()
+            collector.shutdown()
+        if p.eval_episodes > 0:
+            result = evaluate_policy(p.nets, self.cfg, episodes=p.eval_episodes, env_state=p.env.transform.state_dict())
+            final = {f"eval_episode_{k}": v for k, v in result["mean"].items()}
+            self.history[-1].update(final)
+            for name, value in final.items():
+                self.logger.log_scalar(name, float(value), step=self.env_steps)
+        return self.history
+
+    def _epoch(self, batch: TensorDictBase) -> dict[str, float]:
+        p = self.parts
+        epoch = self.epoch + 1
+        self._check_finite_data(batch, epoch)
+        stats = episode_statistics(batch)
+        # 1. the constraint feedback, from the recent finished episodes (before the policy update)
+        episode_cost = p.window.update(batch)
+        multiplier = p.controller.update(episode_cost) if p.controller is not None else torch.zeros(p.num_costs)
+        feedback = ConstraintFeedback.of(episode_cost, p.cost_limit, multiplier, episodes=len(p.window))
+        metrics: dict[str, float] = {}
+        for hook in p.hooks:
+            metrics.update(hook.before_update(batch, feedback))
+        # 2. reward and cost advantages, normalised over the epoch
+        p.loss.compute_advantage(batch)
+        normalize_advantages(batch, p.loss)
+        # 3. the policy and critic update
+        metrics.update(p.updater.update(batch, feedback))
+        self._check_finite_update(metrics, epoch)
+        for hook in p.hooks:
+            metrics.update(hook.after_update(batch, feedback))
+        self.epoch = epoch
+        self.env_steps += batch.numel()
+        metrics.update(feedback.metrics())
+        metrics.update(epoch=self.epoch, env_steps=self.env_steps, episodes=int(stats["cost"].shape[0]),
+                       cost_rate=float(batch.get(("next", COST_KEY)).mean()))
+        if stats["cost"].shape[0]:
+            metrics.update(episode_reward=float(stats["reward"].mean()),
+                           episode_cost=float(stats["cost"].sum(-1).mean()),
+                           episode_length=float(stats["length"].mean()))
+        return metrics
+
+    def _stop(self, what: str, epoch: int) -> None:
+        last = self.run_dir / CHECKPOINT
+        kept = f"the last good checkpoint is {last} (epoch {self.epoch})" if last.is_file() else \
+            "no checkpoint was written before it"
+        raise NonFiniteError(f"epoch {epoch}: {what}; training stopped, {kept}.")
+
+    def _check_finite_data(self, batch: TensorDictBase, epoch: int) -> None:
+        for key in ("observation", ("next", "observation"), ("next", "reward"), ("next", COST_KEY)):
+            value = batch.get(key, None)
+            if value is not None and not bool(torch.isfinite(value).all()):
+                bad = int((~torch.isfinite(value)).reshape(*batch.batch_size, -1).any(-1).sum())
+                name = key if isinstance(key, str) else "/".join(key)
+                self._stop(f"non-finite {name} in {bad} of {batch.numel()} collected steps", epoch)
+
+    def _check_finite_update(self, metrics: dict[str, float], epoch: int) -> None:
+        for name, value in metrics.items():
+            if name.startswith("loss_") and not math.isfinite(value):
+                self._stop(f"non-finite {name} ({value}) in the update", epoch)
+        for net, module in self.parts.nets.modules().items():
+            for pname, param in module.named_parameters():
+                if not bool(torch.isfinite(param).all()):
+                    self._stop(f"non-finite parameter {net}.{pname} after the update (a non-finite gradient)", epoch)
+
+    def _log(self, metrics: dict[str, float]) -> None:
+        self.history.append(dict(metrics))
+        for name, value in metrics.items():
+            if isinstance(value, (int, float)) and math.isfinite(value):
+                self.logger.log_scalar(name, float(value), step=self.env_steps)
+        sys.stdout.flush()

@@ -1,0 +1,40 @@
+"""The table of algorithms: every `Algorithm` of the loop, by name, from explicit imports.
+
+The table is assembled here from each family module's `ALGORITHMS` tuple, so what
+is registered does not depend on what was imported before. `register_algorithm`
+adds one of your own.
+
+>>> from torchrl_safe.recipes.registry import ALGORITHMS, get_algorithm
+>>> {"ppo", "ppo_lag", "ppo_pid", "cpo", "ip3o", "ppo_lag_simmer"} <= set(ALGORITHMS)
+True
+>>> get_algorithm("ppo_pid").multiplier
+'pid'
+"""
+
+from __future__ import annotations
+
+from .algorithm import Algorithm
+from .algorithms import penalty, ppo, saute, trust_region
+
+__all__ = ["ALGORITHMS", "get_algorithm", "register_algorithm"]
+
+ALGORITHMS: dict[str, Algorithm] = {
+    a.name: a for a in (*ppo.ALGORITHMS, *penalty.ALGORITHMS, *trust_region.ALGORITHMS, *saute.ALGORITHMS)
+}
+
+
+def register_algorithm(algorithm: Algorithm, replace: bool = False) -> Algorithm:
+    """Make `algorithm` available as `TrainConfig(algo=name)` and `torchrl-safe train --algo name`."""
+    if not isinstance(algorithm, Algorithm):
+        raise TypeError(f"algorithm must be an Algorithm, got {type(algorithm).__name__}.")
+    if algorithm.name in ALGORITHMS and not replace:
+        raise ValueError(f"an algorithm named {algorithm.name!r} is registered already (pass replace=True).")
+    ALGORITHMS[algorithm.name] = algorithm
+    return algorithm
+
+
+def get_algorithm(name: str) -> Algorithm:
+    """The algorithm called `name`; an unknown name is a `ValueError` naming `algo` and listing the names."""
+    if name not in ALGORITHMS:
+        raise ValueError(f"algo must be one of {', '.join(sorted(ALGORITHMS))}; got {name!r}.")
+    return ALGORITHMS[name]

@@ -1,0 +1,12 @@
+"""How an epoch of data improves the policy: `update(batch, feedback) -> metrics`.
+
+- `PPOUpdater`: minibatch passes of a PPO-family loss with OmniSafe's KL early stop;
+- `TrustRegionUpdater`, `CPOUpdater`: one natural-gradient (CPO) step of the actor, then the critics.
+
+The fused form of `PPOUpdater` is `torchrl_safe.recipes.fused.FusedPPOUpdater`.
+"""
+
+from .ppo import PPOUpdater, update_metric_names
+from .trust_region import CPOUpdater, TrustRegionUpdater
+
+__all__ = ["PPOUpdater", "TrustRegionUpdater", "CPOUpdater", "update_metric_names"]
