@@ -41,3 +41,27 @@ def register_toy_task() -> str:
         register_task(TaskSpec(TOY_ID, ToyRiskyRewardEnv, family="toy", max_episode_steps=EPISODE_LENGTH,
                                description="two-action toy: a0 pays reward and cost"))
     return TOY_ID
+
+
+NAN_ID = "ToyNaNAfter-v0"
+
+
+class ToyNaNAfterEnv(ToyRiskyRewardEnv):
+    """The toy task, whose observations turn NaN after `nan_after` steps of the process (a simulator blowing up)."""
+
+    steps = 0
+    nan_after = 500
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        type(self).steps += 1
+        if type(self).steps > self.nan_after:
+            obs = np.full_like(obs, np.nan)
+        return obs, reward, terminated, truncated, info
+
+
+def register_nan_task() -> str:
+    if NAN_ID not in task_ids():
+        register_task(TaskSpec(NAN_ID, ToyNaNAfterEnv, family="toy", max_episode_steps=EPISODE_LENGTH,
+                               description="the toy task, NaN observations after 500 steps"))
+    return NAN_ID

@@ -22,7 +22,6 @@ from __future__ import annotations
 import os
 import pickle
 import random
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -68,7 +67,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(
             f"{path} was refused: it holds objects other than tensors and plain values ({first[:160]})."
         ) from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as err:
+    except Exception as err:  # a truncated or foreign file fails anywhere inside torch.load
         raise CheckpointError(f"{path} is not a readable torch checkpoint (truncated or another format: "
                               f"{str(err).strip().splitlines()[0][:160] if str(err).strip() else type(err).__name__}).") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:

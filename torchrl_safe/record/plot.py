@@ -1,7 +1,7 @@
 """Learning curves from run directories: reward, cost (with the limit) and the multiplier.
 
-Reads the CSV logs that :class:`~torchrl_safe.recipes.OnPolicyRun` writes
-through :class:`torchrl.record.loggers.CSVLogger` (``RUN_DIR/train/scalars/<name>.csv``,
+Reads the CSV logs that `OnPolicyRun` writes
+through `torchrl.record.loggers.CSVLogger` (``RUN_DIR/train/scalars/<name>.csv``,
 ``step,value`` rows with the env step) and ``RUN_DIR/config.json``. Several
 runs of the same setting (seeds) are drawn as mean ± standard error.
 
@@ -17,7 +17,7 @@ import math
 from pathlib import Path
 from typing import Sequence
 
-__all__ = ["read_scalars", "aggregate", "plot_runs"]
+__all__ = ["read_scalars", "aggregate", "default_title", "make_figure", "plot_runs"]
 
 METRICS = ("episode_reward", "episode_cost", "lagrange_multiplier")
 
@@ -51,55 +51,74 @@ def aggregate(series: Sequence[dict[int, float]]) -> tuple[list[int], list[float
     return steps, means, sems
 
 
-def _label(run_dir: Path) -> tuple[str, float | None]:
+def _config(run_dir: Path) -> dict:
     cfg_path = run_dir / "config.json"
-    if cfg_path.is_file():
-        cfg = json.loads(cfg_path.read_text())
-        return f"{cfg.get('algo', '?')} {cfg.get('env', '')}", cfg.get("cost_limit")
-    return run_dir.name, None
+    return json.loads(cfg_path.read_text()) if cfg_path.is_file() else {}
 
 
-def plot_runs(run_dirs: Sequence[str | Path], out: str | Path, title: str | None = None) -> Path:
-    """Write a PNG with reward, cost (and the cost limit) and the multiplier against env steps.
+def default_title(run_dirs: Sequence[str | Path]) -> str:
+    """`algo on task, seed s` (or `seeds a, b`, or `several settings`) from the runs' `config.json`."""
+    cfgs = [_config(Path(d)) for d in run_dirs]
+    settings = {(c.get("algo", "?"), c.get("env", "?")) for c in cfgs}
+    seeds = sorted({c["seed"] for c in cfgs if "seed" in c})
+    seed_text = f"seed {seeds[0]}" if len(seeds) == 1 else f"seeds {', '.join(map(str, seeds))}" if seeds else ""
+    if len(settings) == 1:
+        algo, env = next(iter(settings))
+        return f"{algo} on {env}" + (f", {seed_text}" if seed_text else "")
+    return f"{len(settings)} settings" + (f", {seed_text}" if seed_text else "")
 
-    Runs sharing a label (same algorithm and task) are grouped: mean ± standard error over seeds.
+
+def make_figure(run_dirs: Sequence[str | Path], title: str | None = None):
+    """The figure of `plot_runs`: reward, cost (and the cost limit) and the multiplier against env steps.
+
+    Runs sharing a setting (algorithm and task) are grouped: mean ± standard error
+    over seeds. Curves of 30 points or fewer are drawn with markers, so that a run
+    of a few epochs shows its points. The title defaults to `default_title`.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     groups: dict[str, list[dict[str, dict[int, float]]]] = {}
     limits = set()
     for run_dir in map(Path, run_dirs):
-        label, limit = _label(run_dir)
+        cfg = _config(run_dir)
+        label = f"{cfg.get('algo', '?')} {cfg.get('env', '')}" if cfg else run_dir.name
         groups.setdefault(label, []).append(read_scalars(run_dir))
-        if limit is not None:
-            limits.add(limit)
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+        if cfg.get("cost_limit") is not None:
+            limits.add(cfg["cost_limit"])
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for label, runs in groups.items():
         for ax, metric in zip(axes, METRICS):
             present = [r[metric] for r in runs if metric in r and r[metric]]
             if not present:
                 continue
             steps, mean, sem = aggregate(present)
-            line, = ax.plot(steps, mean, label=f"{label} (n={len(present)})")
+            line, = ax.plot(steps, mean, label=f"{label} (n={len(present)})",
+                            marker="o" if len(steps) <= 30 else None, markersize=4)
             if len(present) > 1:
                 ax.fill_between(steps, [m - s for m, s in zip(mean, sem)], [m + s for m, s in zip(mean, sem)],
                                 color=line.get_color(), alpha=0.25)
     for limit in sorted(limits):
         axes[1].axhline(limit, color="k", linestyle="--", linewidth=1, label=f"cost limit {limit:g}")
-    from matplotlib.ticker import EngFormatter
-
     for ax, metric in zip(axes, METRICS):
         ax.set(xlabel="env steps", ylabel=metric.replace("_", " "))
         ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 100k, 1M: no overlapping labels
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8)
     axes[0].legend(fontsize=8)
-    if title:
-        fig.suptitle(title)
+    fig.suptitle(title if title is not None else default_title(run_dirs))
     fig.tight_layout()
+    return fig
+
+
+def plot_runs(run_dirs: Sequence[str | Path], out: str | Path, title: str | None = None) -> Path:
+    """Write `make_figure(run_dirs, title)` as a PNG to `out`; returns `out`."""
+    import matplotlib.pyplot as plt
+
+    fig = make_figure(run_dirs, title)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
