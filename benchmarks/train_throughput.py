@@ -30,7 +30,9 @@ import gymnasium as gym
 import torch
 
 from torchrl_safe.recipes import OnPolicyRun, TrainConfig
-from torchrl_safe.recipes.algorithms import make_ppo_updater
+from torchrl_safe.recipes.algorithms.ppo import make_ppo_updater
+from torchrl_safe.recipes.feedback import ConstraintFeedback
+from torchrl_safe.recipes.fused import FusedPPOUpdater
 
 OMNISAFE = {"end_to_end": 255.0, "rollout_s": 7.4, "update_s": 34.0, "steps_per_epoch": 10_000}
 
@@ -50,6 +52,9 @@ def main() -> None:
         compile=args.compile,
     )
     run = OnPolicyRun(cfg, tempfile.mkdtemp(), progress=False)
+    batches, update = [], run.parts.updater.update
+    run.parts.updater.update = lambda batch, feedback: (batches.clear(), batches.append((batch, feedback)),
+                                                        update(batch, feedback))[-1]
     t0 = time.perf_counter()
     history = run.train()
     wall = time.perf_counter() - t0
@@ -77,7 +82,7 @@ def main() -> None:
           f"{OMNISAFE['update_s'] / upd:>8.2f}")
     print(f"{'ms per gradient step':28}{1000 * update / max(grad_steps, 1):>14.2f}")
     print(f"(wall {wall:.1f} s; rollout {rollout:.1f} s, update {update:.1f} s, other {wall - rollout - update:.1f} s)")
-    breakdown(run, ours_rollout)
+    breakdown(run, ours_rollout, *batches[-1])
 
 
 def _per_call_us(fn, n: int) -> float:
@@ -88,9 +93,10 @@ def _per_call_us(fn, n: int) -> float:
     return (time.perf_counter() - t0) / n * 1e6
 
 
-def breakdown(run: OnPolicyRun, rollout_steps_per_s: float, n: int = 2000) -> None:
+def breakdown(run: OnPolicyRun, rollout_steps_per_s: float, batch, feedback: ConstraintFeedback,
+              n: int = 2000) -> None:
     """Where an env step and a gradient step go, measured in this process."""
-    env, policy = run.env, run.rollout_policy
+    env, policy = run.parts.env, run.parts.rollout_policy
     with warnings.catch_warnings():  # v4 is the version the Safety-Gymnasium tasks wrap
         warnings.simplefilter("ignore")
         bare = gym.make("HalfCheetah-v4")
@@ -113,17 +119,16 @@ def breakdown(run: OnPolicyRun, rollout_steps_per_s: float, n: int = 2000) -> No
     for name, us in rows:
         print(f"  {name:48}{us:>8.0f}")
     # the packed gradient step beside the loss module's path, on the last epoch's data
-    cfg, batch = run.cfg, run.batch
+    p = run.parts
     steps = {}
     for fused in (True, False):
-        run.cfg = dataclasses.replace(cfg, fused_update=fused)
-        updater = make_ppo_updater(run)  # the run's own updater, with one pass and no early stop
+        cfg = dataclasses.replace(run.cfg, fused_update=fused)
+        updater = make_ppo_updater(cfg, p.nets, p.loss, p.optimizer)  # with one pass and no early stop
         updater.update_iters, updater.target_kl = 1, None
-        assert updater.fused == fused
+        assert isinstance(updater, FusedPPOUpdater) == fused
         t0 = time.perf_counter()
-        metrics = updater.update(batch)
+        metrics = updater.update(batch, feedback)
         steps[fused] = (time.perf_counter() - t0) / metrics["gradient_steps"] * 1e3
-    run.cfg = cfg
     print("per gradient step (ms, one pass over the last epoch)")
     print(f"  {'packed step (the default)':48}{steps[True]:>8.2f}")
     print(f"  {'loss module step (fused_update=False)':48}{steps[False]:>8.2f}"

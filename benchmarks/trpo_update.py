@@ -27,20 +27,21 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_safe.objectives import CPOStep, NaturalGradientStep
-from torchrl_safe.recipes.algorithms import make_ppo_lag_loss
+from torchrl_safe.recipes.algorithms.ppo import make_lagrangian_loss, set_multiplier
 from torchrl_safe.recipes.config import PRESETS, TrainConfig
-from torchrl_safe.recipes.models import make_actor, make_critic
-from torchrl_safe.recipes.trust_region_algorithms import TrustRegionUpdater
-from torchrl_safe.recipes.updaters import PPOUpdater
+from torchrl_safe.recipes.feedback import ConstraintFeedback
+from torchrl_safe.recipes.models import make_networks
+from torchrl_safe.recipes.updaters import PPOUpdater, TrustRegionUpdater
+
+FEEDBACK = ConstraintFeedback.of(torch.zeros(1), torch.zeros(1), torch.tensor([0.5]), 0)
 
 
 def build(obs_dim, act_dim, n, hidden):
     cfg = TrainConfig(algo="trpo_lag", hidden_sizes=hidden)
-    actor = make_actor(obs_dim, act_dim, hidden)
-    critic = make_critic(obs_dim, hidden, out_key="state_value")
-    cost_critic = make_critic(obs_dim, hidden, out_key="cost_value")
-    loss = make_ppo_lag_loss(cfg, actor, critic, cost_critic, 1)
-    loss.set_multiplier(torch.tensor([0.5]))
+    nets = make_networks(obs_dim, act_dim, 1, hidden)
+    actor, critic, cost_critic = nets.actor, nets.critic, nets.cost_critic
+    loss = make_lagrangian_loss(cfg, nets, 1)
+    loss.set_multiplier(FEEDBACK.multiplier)
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         batch = actor(TensorDict({"observation": torch.randn(n, obs_dim)}, [n]))
         batch.update(critic(batch.select("observation")))
@@ -90,9 +91,10 @@ def main(argv=None):
                               max_grad_norm=cfg.max_grad_norm, policy_head=head)
     clip = [list(actor.parameters()), list(critic.parameters()), list(cost_critic.parameters())]
     ppo_pass = PPOUpdater(loss, head, optimizer, clip, update_iters=1, minibatch_size=cfg.minibatch_size,
-                          target_kl=None, max_grad_norm=cfg.max_grad_norm)
+                          target_kl=None, max_grad_norm=cfg.max_grad_norm, apply_feedback=set_multiplier(loss))
     ppo_full = PPOUpdater(loss, head, optimizer, clip, update_iters=args.ppo_iters,
-                          minibatch_size=cfg.minibatch_size, target_kl=None, max_grad_norm=cfg.max_grad_norm)
+                          minibatch_size=cfg.minibatch_size, target_kl=None, max_grad_norm=cfg.max_grad_norm,
+                          apply_feedback=set_multiplier(loss))
     theta0 = step.parameters_vector()
     adv = loss.mixed_advantage(batch[loss.tensor_keys.advantage], batch[loss.tensor_keys.cost_advantage])
 
@@ -106,7 +108,7 @@ def main(argv=None):
 
     def trpo_update():
         step.load(theta0)
-        trpo.update(batch)
+        trpo.update(batch, FEEDBACK)
 
     policy_step()  # warm-up (torch.func's first call)
     rows = [
@@ -114,9 +116,9 @@ def main(argv=None):
         ("cpo policy step", best_of(cpo_step, args.repeats)),
         (f"trpo update (step + critics {trpo_preset['update_iters']} x {trpo_preset['minibatch_size']})",
          best_of(trpo_update, args.repeats)),
-        (f"ppo pass (1 x {cfg.minibatch_size})", best_of(lambda: ppo_pass.update(batch), args.repeats)),
+        (f"ppo pass (1 x {cfg.minibatch_size})", best_of(lambda: ppo_pass.update(batch, FEEDBACK), args.repeats)),
     ]
-    ppo_full_time = best_of(lambda: ppo_full.update(batch), 1) if args.ppo_iters > 1 else rows[-1][1]
+    ppo_full_time = best_of(lambda: ppo_full.update(batch, FEEDBACK), 1) if args.ppo_iters > 1 else rows[-1][1]
     rows.append((f"ppo update ({args.ppo_iters} x {cfg.minibatch_size})", ppo_full_time))
     n_params = sum(p.numel() for p in head.parameters())
     print(f"{args.samples} samples, obs {args.obs_dim}, act {args.act_dim}, hidden {args.hidden}, "

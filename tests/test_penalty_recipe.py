@@ -41,6 +41,8 @@ def test_tiny_run_hands_episode_cost_to_the_loss(algo, penalty, tmp_path):
         gap = torch.tensor(m["episode_cost_estimate"] - 2.0)
         f = F.celu(gap, 1.5) if penalty == "celu" else F.relu(gap)
         assert m["penalty_start"] == pytest.approx(3.0 * float(f), rel=1e-5, abs=1e-6)
+        slope = (torch.exp(gap.clamp_max(0) / 1.5) if penalty == "celu" else (gap > 0).float())
+        assert m["penalty_slope_start"] == pytest.approx(float(slope), rel=1e-5)
     assert float(loss.episode_cost) == pytest.approx(history[-1]["episode_cost_estimate"])
     # J_C is saved with the loss, so a resumed run continues with it
     state = load_checkpoint(tmp_path / CHECKPOINT)

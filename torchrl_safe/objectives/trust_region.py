@@ -26,7 +26,7 @@ other second-order methods reuse them:
 
 Only the actor takes this step. The critics are trained by gradient steps on
 the critic losses of :class:`~torchrl_safe.objectives.ClipPPOLagLoss` (see
-:mod:`torchrl_safe.recipes.trust_region_algorithms`), and TRPO-Lagrangian is
+``torchrl_safe.recipes.algorithms.trust_region``), and TRPO-Lagrangian is
 this step on that loss's mixed advantage ``(A_R - lam A_C) / (1 + lam)``.
 
 References:

@@ -341,11 +341,16 @@ def _check_values(cfg: TrainConfig) -> None:
             if v is None:
                 continue
             bad = not math.isfinite(v) or v < low or v > high or (low_open and v == low) or (high_open and v == high)
-            if bad:
-                lo, hi = ("(" if low_open else "[") + f"{low:g}", f"{high:g}" + (")" if high_open else "]")
-                raise ValueError(f"{n} must be a finite number in {lo}, {hi}, got {v!r}."
-                                 if math.isfinite(low) or math.isfinite(high) else
-                                 f"{n} must be a finite number, got {v!r}.")
+            if not bad:
+                continue
+            if math.isfinite(low) and math.isfinite(high):
+                where = f" in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+            elif math.isfinite(low):
+                where = f" {'>' if low_open else '>='} {low:g}"
+            else:
+                where = ""
+            what = "a finite number" if not math.isfinite(v) or not where.startswith(" >") else ""
+            raise ValueError(f"{n} must be {what}{where if what else where.strip()}, got {v!r}.")
 
     positive_int("total_steps", "steps_per_epoch", "num_envs", "update_iters", "minibatch_size", "episode_window",
                  "checkpoint_every", "pid_delay", "threads", "cg_iters", "backtrack_steps", "cpo_backtrack_steps",

@@ -25,23 +25,22 @@ from .registry import get_algorithm
 __all__ = ["evaluate_policy", "evaluate_checkpoint"]
 
 
-def evaluate_policy(nets: Networks, cfg: TrainConfig, episodes: int = 10, seed: int = 12345,
-                    deterministic: bool = True, env_state: dict[str, Any] | None = None) -> dict[str, Any]:
+def evaluate_policy(nets: Networks, env, episodes: int = 10, seed: int = 12345, deterministic: bool = True,
+                    env_state: dict[str, Any] | None = None) -> dict[str, Any]:
     """Per-episode reward, cost and length of `nets`' policy over `episodes` full episodes, with their means.
 
     Args:
         nets: the networks (only the actor is used).
-        cfg: the run's config (task, transforms, time limit).
+        env: a one-env training env (`RunParts.make_eval_env()`); it is closed at the end.
         episodes: number of full episodes.
         seed: seed of the evaluation env (distinct from training seeds by default).
         deterministic: act with the mean action (`ExplorationType.DETERMINISTIC`).
         env_state: the training env's transform state (observation statistics, Sauté
             budget), loaded and frozen in the evaluation env.
     """
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be a positive int, got {episodes!r}.")
-    env = make_training_env(cfg, get_algorithm(cfg.algo), num_envs=1)
     try:
+        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+            raise ValueError(f"episodes must be a positive int, got {episodes!r}.")
         if env_state is not None:
             env.transform.load_state_dict(env_state)
         for transform in env.transform:
@@ -61,7 +60,7 @@ def evaluate_policy(nets: Networks, cfg: TrainConfig, episodes: int = 10, seed: 
     finally:
         env.close()
     mean = {k: sum(r[k] for r in rows) / len(rows) for k in ("reward", "cost", "length")}
-    return {"episodes": rows, "mean": mean, "config": cfg.to_dict()}
+    return {"episodes": rows, "mean": mean}
 
 
 def evaluate_checkpoint(path: str | Path, episodes: int = 10, seed: int = 12345,
@@ -75,12 +74,12 @@ def evaluate_checkpoint(path: str | Path, episodes: int = 10, seed: int = 12345,
     except (KeyError, TypeError, ValueError) as err:
         raise CheckpointError(f"{path} is not a training checkpoint of the recipes ({err}).") from None
 
-    probe = make_training_env(cfg, get_algorithm(cfg.algo), num_envs=1)
-    obs_dim, act_dim = probe.observation_spec["observation"].shape[-1], probe.action_spec.shape[-1]
-    probe.close()
+    env = make_training_env(cfg, get_algorithm(cfg.algo), num_envs=1)
+    obs_dim, act_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
     nets = make_networks(obs_dim, act_dim, 1, cfg.hidden_sizes, cfg.activation, cfg.init_log_std)
     try:
         nets.actor.load_state_dict(actor_state)
     except RuntimeError as err:
+        env.close()
         raise CheckpointError(f"{path}: the actor's weights do not fit its config ({str(err).splitlines()[0]}).") from None
-    return evaluate_policy(nets, cfg, episodes, seed, deterministic, env_state)
+    return {**evaluate_policy(nets, env, episodes, seed, deterministic, env_state), "config": cfg.to_dict()}

@@ -228,7 +228,6 @@ class OnPolicyRun:
         p = self.parts
         return {
             "config": self.cfg.to_dict(),
-            "algo": self.cfg.algo,
             "epoch": self.epoch,
             "env_steps": self.env_steps,
             "loss": p.loss.state_dict(),
@@ -257,7 +256,7 @@ class OnPolicyRun:
             self.history = list(state["history"])
             self._rng_to_restore = state["rng"]
         except (KeyError, RuntimeError, TypeError, ValueError) as err:
-            raise CheckpointError(f"the checkpoint does not fit a {self.cfg.algo} run on {self.cfg.env} "
+            raise CheckpointError(f"the checkpoint does not fit a {self.parts.label} run "
                                   f"({type(err).__name__}: {str(err).splitlines()[0][:200]}).") from None
 
     def save(self) -> Path:
@@ -273,7 +272,7 @@ class OnPolicyRun:
         if remaining <= 0:
             return self.history
         num_envs = max(1, p.env.batch_size.numel())
-        bar = progress_bar(total=self.num_epochs * p.steps_per_epoch, desc=f"{self.cfg.algo} {self.cfg.env}",
+        bar = progress_bar(total=self.num_epochs * p.steps_per_epoch, desc=p.label,
                            disable=not self.progress)
         bar.update(self.env_steps)
         policy = _Ticking(p.rollout_policy, bar, num_envs, every=max(1, p.steps_per_epoch // num_envs // 50))
@@ -313,7 +312,8 @@ class OnPolicyRun:
             bar.close()
             collector.shutdown()
         if p.eval_episodes > 0:
-            result = evaluate_policy(p.nets, self.cfg, episodes=p.eval_episodes, env_state=p.env.transform.state_dict())
+            result = evaluate_policy(p.nets, p.make_eval_env(), episodes=p.eval_episodes,
+                                     env_state=p.env.transform.state_dict())
             final = {f"eval_episode_{k}": v for k, v in result["mean"].items()}
             self.history[-1].update(final)
             for name, value in final.items():

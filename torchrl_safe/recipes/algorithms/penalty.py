@@ -5,7 +5,8 @@ family's minibatch passes and KL early stop. There is no multiplier controller:
 the penalty weight `penalty_eta` is fixed, and the loss takes the epoch's
 `ConstraintFeedback.episode_cost` (`J_C`) at the start of each update. A hook logs
 the penalty at the update's start (`penalty_start`: ratio 1 and a centred cost
-advantage give `L_C = J_C - d`, so the penalty is `eta * sum_i f(J_Ci - d_i)`).
+advantage give `L_C = J_C - d`, so the penalty is `eta * sum_i f(J_Ci - d_i)`) and its
+slope there (`penalty_slope_start`).
 
 The IP3O release's hyperparameters are the `ip3o` preset
 (`torchrl-safe train --algo ip3o --preset ip3o`).
@@ -51,7 +52,8 @@ def _penalty_updater(cfg, nets, loss, optimizer):
 
 
 class PenaltyStartHook(EpochHook):
-    """Logs `penalty_start = eta * sum_i f(J_Ci - d_i)`, the penalty at the update's start."""
+    """Logs the penalty at the update's start, `penalty_start = eta * sum_i f(J_Ci - d_i)`, and its
+    slope `penalty_slope_start = f'(J_C1 - d_1)` (the first constraint's)."""
 
     name = "penalty"
 
@@ -63,8 +65,10 @@ class PenaltyStartHook(EpochHook):
 
         with torch.no_grad():
             gap = feedback.episode_cost - feedback.cost_limit
-            start = self.loss.eta * self.loss.penalty_function(gap.to(self.loss.eta.device)).sum()
-        return {"penalty_start": float(start)}
+            gap = gap.to(self.loss.eta.device)
+            start = self.loss.eta * self.loss.penalty_function(gap).sum()
+            slope = self.loss.penalty_slope(gap)[0]
+        return {"penalty_start": float(start), "penalty_slope_start": float(slope)}
 
 
 def _hooks(cfg, env, loss):

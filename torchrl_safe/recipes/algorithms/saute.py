@@ -60,7 +60,7 @@ def check_saute_gamma(saute_gamma: float, episode_length: int) -> None:
     >>> check_saute_gamma(0.9, 1000)
     Traceback (most recent call last):
     ...
-    ValueError: saute_gamma 0.9 overflows the safety state: z grows by 1/g per step, g^-T = 1.4e+45 over the task's 1000-step episodes (float32 ends at 3.4e38). Use saute_gamma >= 0.934.
+    ValueError: saute_gamma 0.9 overflows the safety state: z grows by 1/g per step, g^-T = 5.7e+45 over the task's 1000-step episodes (float32 ends at 3.4e38). Use saute_gamma >= 0.934.
     """
     growth_log = -episode_length * math.log(saute_gamma)
     if growth_log > math.log(_FLOAT32_HEADROOM):
