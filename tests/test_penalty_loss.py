@@ -200,8 +200,8 @@ def test_celu_penalty_function_shape():
 
 def test_p3o_loss_is_the_relu_form():
     td = fixed_batch()
-    p3o, _ = make_loss(P3OLoss, kappa=ETA, cost_limit=D)
-    relu, _ = make_loss(penalty="relu", eta=ETA, cost_limit=D)
+    p3o, _ = make_loss(P3OLoss, kappa=ETA, cost_limit=D, separate_cost_critic_loss=True)
+    relu, _ = make_loss(penalty="relu", eta=ETA, cost_limit=D, separate_cost_critic_loss=True)
     for loss in (p3o, relu):
         loss.set_episode_cost(J)
     a, b = p3o(td), relu(td)
@@ -246,8 +246,9 @@ def test_gae_path_and_state_dict():
     loss, _ = make_loss(m=1, cost_limit=5.0, **{"normalize_advantage": True,
                                                   "cost_advantage_normalization": "center"})
     T = 5
+    obs = torch.randn(2, T + 1, N_OBS)
     td = TensorDict({
-        "observation": torch.randn(2, T, N_OBS), ("next", "observation"): torch.randn(2, T, N_OBS),
+        "observation": obs[:, :-1].clone(), ("next", "observation"): obs[:, 1:].clone(),
         ("next", "reward"): torch.randn(2, T, 1), ("next", "cost"): torch.rand(2, T, 1),
         ("next", "done"): torch.zeros(2, T, 1, dtype=torch.bool),
         ("next", "terminated"): torch.zeros(2, T, 1, dtype=torch.bool),
@@ -280,11 +281,59 @@ def test_invalid_alpha_eta_raise(name, value):
     (dict(cut_h=0.5, penalty="relu"), "ReLU has none"),
     (dict(penalty="elu"), "penalty must be one of"),
     (dict(cost_limit=float("nan")), "cost_limit must be finite"),
+    (dict(cost_limit=-1.0), r"cost_limit must be finite numbers >= 0 .*-1.0"),
+    (dict(cost_limit=[5.0, -0.5]), r"cost_limit must be finite numbers >= 0"),
+    (dict(cost_limit="a lot"), "cost_limit must be a number"),
     (dict(reduction="sum"), "reduction must be 'mean'"),
 ])
 def test_invalid_arguments_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
         make_loss(**kwargs)
+
+
+@pytest.mark.parametrize("cls", [CELUPenaltyLoss, P3OLoss])
+def test_unknown_keyword_arguments_and_negative_limits_raise(cls):
+    with pytest.raises(TypeError, match=f"{cls.__name__} got an unexpected keyword argument 'foo'"):
+        make_loss(cls, foo=1)
+    with pytest.raises(ValueError, match="cost_limit must be finite numbers >= 0"):
+        make_loss(cls, cost_limit=-25.0)
+
+
+@pytest.mark.parametrize("kappa", [-1.0, 0.0, float("inf"), True])
+def test_p3o_names_kappa(kappa):
+    with pytest.raises(ValueError, match=r"kappa must be a finite number > 0"):
+        make_loss(P3OLoss, kappa=kappa)
+
+
+@pytest.mark.parametrize("separate", [False, True])
+def test_torchrl_s_loss_sum_trains_the_cost_critic(separate):
+    loss, head = make_loss(m=2, separate_cost_critic_loss=separate)
+    loss.set_episode_cost(J)
+    out = loss(fixed_batch())
+    assert ("loss_cost_critic" in out.keys()) == separate
+    total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"] + out["loss_penalty"]
+    total.backward()
+    grad = loss.cost_critic_network.module.weight.grad
+    assert (grad is not None and bool(grad.abs().sum() > 0)) != separate
+
+
+def test_cost_advantage_on_a_shuffled_minibatch_is_refused():
+    loss, _ = make_loss(m=1, cost_limit=5.0)
+    loss.set_episode_cost(7.5)
+    obs = torch.randn(1, 9, N_OBS)
+    td = TensorDict({
+        "observation": obs[:, :-1].clone(), ("next", "observation"): obs[:, 1:].clone(),
+        ("next", "reward"): torch.randn(1, 8, 1), ("next", "cost"): torch.rand(1, 8, 1),
+        ("next", "done"): torch.zeros(1, 8, 1, dtype=torch.bool),
+        ("next", "terminated"): torch.zeros(1, 8, 1, dtype=torch.bool),
+    }, [1, 8])
+    with torch.no_grad():
+        td = loss.actor_network(td)
+    loss.value_estimator(td)  # the reward advantage only, as TorchRL's tutorial does
+    shuffled = td.reshape(-1)[torch.randperm(8, generator=torch.Generator().manual_seed(0))]
+    with pytest.raises(ValueError, match="no 'cost_advantage'.*compute_advantage"):
+        loss(shuffled)
+    assert torch.isfinite(loss(td)["loss_penalty"])  # in time order: estimated
 
 
 @pytest.mark.parametrize("name", ["penalty_normalization", "cost_surrogate", "lagrange_multiplier_init"])

@@ -114,7 +114,20 @@ def test_mixed_advantage_by_hand():
     assert loss.mixed_advantage(a_r, a_c).squeeze(-1).tolist() == pytest.approx(A_R)
 
 
-def test_default_normalisation_standardises_reward_and_centres_cost():
+def test_default_normalisation_is_torchrl_s_and_centres_cost():
+    # ClipPPOLoss leaves the advantage as given by default; so does ClipPPOLagLoss (r = 1, reduction="none")
+    # A_R = [1, -1, 2, 0] raw; A_C = [2, 1, -1, 3] centred: mean 1.25 -> [.75, -.25, -2.25, 1.75]
+    assert ClipPPOLoss(*make_nets()[:2]).normalize_advantage is False
+    a_r = [1.0, -1.0, 2.0, 0.0]
+    ac_n = [0.75, -0.25, -2.25, 1.75]
+    loss, _ = make_loss(lam=0.5, reduction="none")
+    assert loss.normalize_advantage is False
+    out = loss(fixed_batch(loss, ratio=[1.0] * 4, a_r=a_r))
+    expected = [-(r - 0.5 * c) / 1.5 for r, c in zip(a_r, ac_n)]
+    assert out["loss_objective"].tolist() == pytest.approx(expected, abs=1e-5)
+
+
+def test_normalize_advantage_standardises_reward_and_centres_cost():
     # r = 1 everywhere and reduction="none": loss_objective_i = -A_i
     # A_R = [1, -1, 2, 0]: mean .5, unbiased std sqrt(5/3)  -> [.5, -1.5, 1.5, -.5] / sqrt(5/3)
     # A_C = [2, 1, -1, 3]: mean 1.25                         -> [.75, -.25, -2.25, 1.75]
@@ -122,12 +135,13 @@ def test_default_normalisation_standardises_reward_and_centres_cost():
     std = math.sqrt(5 / 3)
     ar_n = [0.5 / std, -1.5 / std, 1.5 / std, -0.5 / std]
     ac_n = [0.75, -0.25, -2.25, 1.75]
-    loss, _ = make_loss(lam=0.5, reduction="none")
+    loss, _ = make_loss(lam=0.5, reduction="none", normalize_advantage=True)
     out = loss(fixed_batch(loss, ratio=[1.0] * 4, a_r=a_r))
     expected = [-(r - 0.5 * c) / 1.5 for r, c in zip(ar_n, ac_n)]
     assert out["loss_objective"].tolist() == pytest.approx(expected, abs=1e-5)
     # cost standardised too: unbiased std of ac_n = sqrt(8.75 / 3)
-    loss, _ = make_loss(lam=0.5, reduction="none", cost_advantage_normalization="standardize")
+    loss, _ = make_loss(lam=0.5, reduction="none", normalize_advantage=True,
+                        cost_advantage_normalization="standardize")
     out = loss(fixed_batch(loss, ratio=[1.0] * 4, a_r=a_r))
     cstd = math.sqrt(8.75 / 3)
     expected = [-(r - 0.5 * c / cstd) / 1.5 for r, c in zip(ar_n, ac_n)]
@@ -143,20 +157,41 @@ def test_multiple_constraints_by_hand():
     assert out["loss_objective"].tolist() == pytest.approx(expected, abs=1e-6)
     assert out["lagrange_multiplier"].tolist() == [0.5, 0.25]
     assert out["cost_surrogate"].tolist() == pytest.approx([1.25, 0.5])
-    assert out["loss_cost_critic"].shape == (4, 2)
+    assert "loss_cost_critic" not in out.keys() and out["loss_critic"].shape == (4,)
+    loss, _ = make_loss(m=2, lam=[0.5, 0.25], reduction="none", separate_cost_critic_loss=True, **RAW)
+    separate = loss(fixed_batch(loss, ratio=[1.0] * 4, a_c=a_c))
+    assert separate["loss_cost_critic"].shape == (4, 2) and separate["loss_critic"].shape == (4,)
+    # per sample, the folded loss_critic is the reward critic's plus the cost critic's summed over m
+    torch.testing.assert_close(out["loss_critic"], separate["loss_critic"] + separate["loss_cost_critic"].sum(-1))
 
 
-def test_critic_losses_by_hand():
-    loss, (_, critic, cost_critic) = make_loss(m=2, lam=[0.5, 0.5], loss_critic_type="l2", cost_critic_coeff=2.0, **RAW)
+@pytest.mark.parametrize("separate", [False, True])
+def test_critic_losses_by_hand(separate):
+    loss, (_, critic, cost_critic) = make_loss(m=2, lam=[0.5, 0.5], loss_critic_type="l2", cost_critic_coeff=2.0,
+                                               separate_cost_critic_loss=separate, **RAW)
     with torch.no_grad():
         for net, bias in ((critic, [1.0]), (cost_critic, [1.0, 3.0])):
             net.module.weight.zero_()
             net.module.bias.copy_(torch.tensor(bias))
     out = loss(fixed_batch(loss, a_c=[[0.0, 0.0]] * 4))
     # reward: targets [1, 0, 2, 1] vs 1 -> mean((0, 1, 1, 0)) = .5
-    assert out["loss_critic"].item() == pytest.approx(0.5)
     # cost: targets 2 vs (1, 3) -> mean(1, 1) = 1, times cost_critic_coeff 2
-    assert out["loss_cost_critic"].item() == pytest.approx(2.0)
+    if separate:
+        assert out["loss_critic"].item() == pytest.approx(0.5)
+        assert out["loss_cost_critic"].item() == pytest.approx(2.0)
+        assert "loss_cost_critic" in loss.out_keys
+    else:
+        assert out["loss_critic"].item() == pytest.approx(2.5)
+        assert "loss_cost_critic" not in out.keys() and "loss_cost_critic" not in loss.out_keys
+
+
+def test_torchrl_s_loss_sum_trains_the_cost_critic():
+    # TorchRL's PPO tutorial steps on loss_objective + loss_critic + loss_entropy
+    loss, (actor, critic, cost_critic) = make_loss(m=2, lam=[0.5, 0.5], **RAW)
+    out = loss(fixed_batch(loss, a_c=[[1.0, 0.0]] * 4))
+    (out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]).backward()
+    for net in (actor, critic, cost_critic):
+        assert _touched(net), type(net).__name__
 
 
 @pytest.mark.parametrize("functional", [False, True])
@@ -191,7 +226,7 @@ def test_critic_l2_penalty_by_hand(functional):
 
 def test_is_clip_ppo_loss_when_the_multiplier_is_zero():
     actor, critic, cost_critic = make_nets()
-    lag = ClipPPOLagLoss(actor, critic, cost_critic, **RAW)
+    lag = ClipPPOLagLoss(actor, critic, cost_critic, separate_cost_critic_loss=True, **RAW)
     ppo = ClipPPOLoss(actor, critic)
     data = fixed_batch(lag)
     out_lag, out_ppo = lag(data), ppo(data)
@@ -212,40 +247,48 @@ def _touched(module):
     return any(g is not None and bool(g.abs().sum() > 0) for g in _grads(module))
 
 
+def trajectories(b=2, t=5, m=1):
+    """``[b, t]`` steps in time order: ``("next", "observation")`` at t is ``"observation"`` at t + 1."""
+    obs = torch.randn(b, t + 1, 1)
+    return TensorDict(
+        {
+            "observation": obs[:, :-1].clone(),
+            ("next", "observation"): obs[:, 1:].clone(),
+            ("next", "reward"): torch.randn(b, t, 1),
+            ("next", "cost"): torch.rand(b, t, m),
+            ("next", "done"): torch.zeros(b, t, 1, dtype=torch.bool),
+            ("next", "terminated"): torch.zeros(b, t, 1, dtype=torch.bool),
+        },
+        [b, t],
+    )
+
+
+@pytest.mark.parametrize("separate", [False, True], ids=["folded", "separate"])
 @pytest.mark.parametrize("precomputed", [True, False], ids=["advantage-given", "advantage-in-forward"])
 @pytest.mark.parametrize("surrogate", ["mixed", "pessimistic"])
-def test_each_term_reaches_only_its_parameters(precomputed, surrogate):
-    loss, nets = make_loss(lam=0.5, cost_surrogate=surrogate)
+def test_each_term_reaches_only_its_parameters(precomputed, surrogate, separate):
+    loss, nets = make_loss(lam=0.5, cost_surrogate=surrogate, separate_cost_critic_loss=separate)
     actor, critic, cost_critic = nets
     loss.make_value_estimator(ValueEstimators.GAE, gamma=0.9, lmbda=0.9)
-    data = TensorDict(
-        {
-            "observation": torch.randn(2, 5, 1),
-            ("next", "observation"): torch.randn(2, 5, 1),
-            ("next", "reward"): torch.randn(2, 5, 1),
-            ("next", "cost"): torch.rand(2, 5, 1),
-            ("next", "done"): torch.zeros(2, 5, 1, dtype=torch.bool),
-            ("next", "terminated"): torch.zeros(2, 5, 1, dtype=torch.bool),
-        },
-        [2, 5],
-    )
+    data = trajectories()
     with torch.no_grad():
         actor(data)
     if precomputed:
         loss.compute_advantage(data)
     owners = {
-        "loss_objective": actor,
-        "loss_entropy": actor,
-        "loss_critic": critic,
-        "loss_cost_critic": cost_critic,
+        "loss_objective": [actor],
+        "loss_entropy": [actor],
+        "loss_critic": [critic] if separate else [critic, cost_critic],
     }
+    if separate:
+        owners["loss_cost_critic"] = [cost_critic]
     for term, owner in owners.items():
         for net in nets:
             net.zero_grad(set_to_none=True)
         out = loss(data)
         out[term].backward()
         for net in nets:
-            assert _touched(net) == (net is owner), f"{term} -> {type(net).__name__}"
+            assert _touched(net) == (net in owner), f"{term} -> {type(net).__name__}"
         # metrics are detached and not loss_ entries
         for key in ("lagrange_multiplier", "cost_surrogate", "kl_approx", "clip_fraction"):
             assert not out[key].requires_grad
@@ -346,7 +389,7 @@ def test_keys_are_configurable():
     loss.compute_advantage(data)
     assert "ca" in data.keys() and "cvt" in data.keys() and "cost_advantage" not in data.keys()
     out = loss(data)
-    assert torch.isfinite(out["loss_cost_critic"]) and torch.isfinite(out["loss_objective"])
+    assert torch.isfinite(out["loss_critic"]) and torch.isfinite(out["loss_objective"])
     with pytest.raises(ValueError, match="not an accepted tensordict key"):
         loss.set_keys(costs="x")
 
@@ -396,3 +439,85 @@ def test_reset_parameters_recursive_resets_the_cost_critic():
     before = cost_critic.module.weight.detach().clone()
     loss.reset_parameters_recursive()
     assert not torch.equal(before, cost_critic.module.weight.detach())
+
+
+# ----------------------------------------------------------------------------- drop-in traps
+
+
+def _collected(loss, b=2, t=6, m=1):
+    data = trajectories(b, t, m)
+    with torch.no_grad():
+        loss.actor_network(data)
+    return data
+
+
+def _shuffled_sample(data):
+    from torchrl.data import LazyTensorStorage, ReplayBuffer, SamplerWithoutReplacement
+
+    buffer = ReplayBuffer(storage=LazyTensorStorage(data.numel()), sampler=SamplerWithoutReplacement(),
+                          batch_size=data.numel())
+    buffer.extend(data.reshape(-1))
+    torch.manual_seed(3)
+    return buffer.sample()
+
+
+@pytest.mark.parametrize("given", ["none", "reward"])
+def test_forward_refuses_to_estimate_advantages_on_a_shuffled_minibatch(given):
+    # TorchRL's tutorial computes (the reward) GAE before ReplayBuffer.extend; the cost GAE would
+    # then be estimated in forward on shuffled steps: refused, naming compute_advantage
+    loss, _ = make_loss(lam=0.5)
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=0.9, lmbda=0.9)
+    data = _collected(loss)
+    if given == "reward":
+        loss.value_estimator(data)  # TorchRL's GAE on the reward only
+    with pytest.raises(ValueError, match="compute_advantage") as err:
+        loss(_shuffled_sample(data))
+    assert ("'cost_advantage'" if given == "reward" else "'advantage'") in str(err.value)
+    # the same steps in time order (batched, and one flat trajectory) are estimated as before
+    assert torch.isfinite(loss(data.exclude("advantage", "value_target"))["loss_objective"])
+    assert torch.isfinite(loss(data[0].exclude("advantage", "value_target"))["loss_objective"])
+    # a flat batch whose order cannot be checked (no critic input under "next") is refused too
+    with pytest.raises(ValueError, match="cannot be checked"):
+        loss(data[0].exclude("advantage", "value_target", ("next", "observation")))
+    # with both advantages computed before the split, a shuffled sample is fine
+    loss.compute_advantage(data)
+    assert torch.isfinite(loss(_shuffled_sample(data))["loss_objective"])
+
+
+def test_trajectory_check_respects_episode_boundaries():
+    loss, _ = make_loss(lam=0.5)
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=0.9, lmbda=0.9)
+    data = _collected(loss, b=1, t=6)
+    data["observation"][0, 3] = 5.0  # a reset: the observation after step 2 is a new episode's
+    with pytest.raises(ValueError, match=r"at step \(0, 2\)"):
+        loss(data.clone())
+    data["next", "done"][0, 2] = True
+    assert torch.isfinite(loss(data)["loss_objective"])
+
+
+def test_width_mismatches_name_the_argument_and_both_widths():
+    actor, critic, _ = make_nets()
+    # the cost has 3 columns, num_constraints 2
+    loss, _ = make_loss(m=2, lam=[0.0, 0.0])
+    data = _collected(loss, m=3)
+    for call in (loss.compute_advantage, loss):
+        with pytest.raises(ValueError, match=r"num_constraints=2 .* 3 constraint columns"):
+            call(data.clone())
+    # the cost critic writes 1 column, the cost (and num_constraints) 2
+    narrow = ValueOperator(nn.Linear(1, 1), in_keys=["observation"], out_keys=["cost_value"])
+    loss = ClipPPOLagLoss(actor, critic, narrow, num_constraints=2)
+    data = _collected(loss, m=2)
+    for call in (loss.compute_advantage, loss):
+        with pytest.raises(ValueError, match=r"cost critic writes 'cost_value' with 1 columns but the cost .* has 2"):
+            call(data.clone())
+
+
+def test_unknown_and_misplaced_keyword_arguments_raise():
+    actor, critic, cost_critic = make_nets()
+    with pytest.raises(TypeError, match="unexpected keyword argument 'foo'"):
+        ClipPPOLagLoss(actor, critic, cost_critic, foo=1)
+    with pytest.raises(TypeError, match="'cost_limit'.*LagrangeMultiplier"):
+        ClipPPOLagLoss(actor, critic, cost_critic, cost_limit=-1.0)
+    # ClipPPOLoss's own keyword arguments still pass through
+    loss = ClipPPOLagLoss(actor, critic, cost_critic, entropy_coeff=0.01, loss_critic_type="l2", reduction="sum")
+    assert loss.reduction == "sum" and loss.loss_critic_type == "l2"

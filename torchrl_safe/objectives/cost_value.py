@@ -19,8 +19,10 @@ Two details are handled here:
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
@@ -101,6 +103,32 @@ class CostValueEstimator(nn.Module):
                 "be relative to 'next' (e.g. 'cost', not ('next', 'cost'))."
             )
         m = cost.shape[-1]
+        try:
+            return self._estimate(tensordict, m, keys, *args, **kwargs)
+        except RuntimeError as err:
+            width = self._critic_width(tensordict, kwargs.get("params"))
+            if width is not None and width != m:
+                raise ValueError(
+                    f"The cost critic writes {keys.value!r} with {width} columns but the cost {cost_key!r} has "
+                    f"{m} (shape {tuple(cost.shape)}): the cost critic needs one output per constraint "
+                    f"(num_constraints={m})."
+                ) from err
+            raise
+
+    def _critic_width(self, tensordict: TensorDictBase, params) -> int | None:
+        """The width of the cost critic's output on one sample of ``tensordict`` (``None`` if it cannot run)."""
+        net = self.value_network
+        if net is None or tensordict.numel() == 0:
+            return None
+        sample = tensordict.reshape(-1)[:1].copy()
+        try:
+            with torch.no_grad(), (params.to_module(net) if params is not None else contextlib.nullcontext()):
+                value = net(sample).get(self.estimator.tensor_keys.value, None)
+        except Exception:  # the estimator's own error is the better message then
+            return None
+        return None if value is None else value.shape[-1]
+
+    def _estimate(self, tensordict: TensorDictBase, m: int, keys, *args, **kwargs) -> TensorDictBase:
         flag_keys = [k for k in dict.fromkeys((keys.done, keys.terminated, "truncated")) if _next(k) in tensordict.keys(True)]
         to_expand = [k for k in flag_keys if tensordict.get(_next(k)).shape[-1] != m]
         if not to_expand:

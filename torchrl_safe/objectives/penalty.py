@@ -119,8 +119,11 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     :class:`~torchrl_safe.objectives.ClipPPOLagLoss` is not used and stays 0.
 
     **Advantages.** As in :class:`~torchrl_safe.objectives.ClipPPOLagLoss`:
-    ``normalize_advantage`` standardises ``A_R`` and ``cost_advantage_normalization``
-    mean-centres ``A_C`` (the defaults, OmniSafe's), over the loss input. The
+    computed before ``ReplayBuffer.extend`` with :meth:`compute_advantage`
+    (``forward`` refuses to estimate them on a shuffled minibatch);
+    ``normalize_advantage=True`` standardises ``A_R`` (off by default, as in
+    ``ClipPPOLoss``; OmniSafe turns it on) and ``cost_advantage_normalization``
+    mean-centres ``A_C`` (the default, OmniSafe's), over the loss input. The
     training recipe normalises once per epoch instead and turns both off. The
     means over the batch respect the loss's validity masks.
 
@@ -129,7 +132,8 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     ``ClipPPOLoss``'s), configurable with :meth:`set_keys`.
 
     **Outputs.** ``loss_objective`` (``L_CLIP_R``), ``loss_penalty``
-    (``eta * sum_i f(L_Ci)``), ``loss_critic``, ``loss_cost_critic`` and
+    (``eta * sum_i f(L_Ci)``), ``loss_critic`` (both critics; the cost critic's
+    part as ``loss_cost_critic`` with ``separate_cost_critic_loss=True``) and
     ``loss_entropy``, which sum to the total loss, plus detached metrics of shape
     ``[m]``: ``cost_surrogate`` (``L_Ci``), ``penalty`` (``f(L_Ci)``),
     ``penalty_slope`` (``f'(L_Ci)``: 1 above the limit; below it ``exp(L_Ci /
@@ -186,8 +190,9 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
             ``L_C`` is a batch mean.
 
     Raises:
-        ValueError: an invalid ``penalty``, ``alpha``, ``eta``, ``cut_h`` or ``cost_limit``.
-        TypeError: a Lagrangian-only argument.
+        ValueError: an invalid ``penalty``, ``alpha``, ``eta``, ``cut_h`` or
+            ``cost_limit`` (negative, non-finite, or not ``num_constraints`` long).
+        TypeError: a Lagrangian-only or unknown keyword argument.
 
     Examples:
         >>> import torch
@@ -225,7 +230,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
         >>> loss.set_episode_cost(torch.tensor([30.0, 5.0]))  # J_C: over the first limit, under the second
         >>> out = loss(data.reshape(-1))
         >>> sorted(k for k in out.keys() if k.startswith("loss_"))
-        ['loss_cost_critic', 'loss_critic', 'loss_entropy', 'loss_objective', 'loss_penalty']
+        ['loss_critic', 'loss_entropy', 'loss_objective', 'loss_penalty']
         >>> out["episode_cost"], out["penalty_slope"][0]
         (tensor([30.,  5.]), tensor(1.))
         >>> bool(0 < out["penalty_slope"][1] < 1)  # the CELU's incentive below the limit
@@ -294,7 +299,10 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
                     f"cut_h must satisfy 0 < h < min(alpha, 1) = {min(alpha, 1.0)} (h < 1 keeps the cut "
                     f"-alpha * (1 - h) below 0), got {cut_h!r}."
                 )
-        limit = torch.as_tensor(cost_limit, dtype=torch.float32).detach().reshape(-1)
+        try:
+            limit = torch.as_tensor(cost_limit, dtype=torch.float32).detach().reshape(-1)
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise ValueError(f"cost_limit must be a number or a sequence of m numbers, got {cost_limit!r}.") from err
         if m is not None:
             if isinstance(m, bool) or not isinstance(m, int) or m < 1:
                 raise ValueError(f"num_constraints must be a positive int, got {m!r}.")
@@ -302,8 +310,8 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
                 limit = limit.expand(m).clone()
             elif limit.numel() != m:
                 raise ValueError(f"cost_limit has {limit.numel()} entries; num_constraints is {m}.")
-        if limit.numel() == 0 or not bool(torch.isfinite(limit).all()):
-            raise ValueError(f"cost_limit must be finite numbers, got {cost_limit!r}.")
+        if limit.numel() == 0 or not bool(torch.isfinite(limit).all()) or bool((limit < 0).any()):
+            raise ValueError(f"cost_limit must be finite numbers >= 0 (costs are >= 0), got {cost_limit!r}.")
         return limit
 
     # ------------------------------------------------------------------ J_C, the multiplier
@@ -344,8 +352,10 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     def out_keys(self):
         if self._out_keys is None:
             keys = list(ClipPPOLoss.out_keys.fget(self))
-            keys.extend(["loss_penalty", "loss_cost_critic", "cost_surrogate", "penalty", "penalty_slope",
-                         "episode_cost"])
+            keys.append("loss_penalty")
+            if self.separate_cost_critic_loss:
+                keys.append("loss_cost_critic")
+            keys.extend(["cost_surrogate", "penalty", "penalty_slope", "episode_cost"])
             if self.critic_l2_coeff:
                 keys.append("loss_critic_l2")
             if self.log_explained_variance:
@@ -433,7 +443,7 @@ class P3OLoss(CELUPenaltyLoss):
         cost_critic_network (TensorDictModule): the cost critic (``m`` outputs).
 
     Keyword Args:
-        kappa (float): the penalty weight, ``> 0``. Defaults to ``20.0`` (P3O, OmniSafe).
+        kappa (float): the penalty weight, finite and ``> 0``. Defaults to ``20.0`` (P3O, OmniSafe).
         **kwargs: the keyword arguments of :class:`CELUPenaltyLoss` other than
             ``penalty``, ``alpha``, ``eta`` and ``cut_h`` (``cost_limit``,
             ``clip_cost_ratio``, ``horizon_factor``, ...).
@@ -470,4 +480,6 @@ class P3OLoss(CELUPenaltyLoss):
         for name in ("penalty", "alpha", "eta", "cut_h"):
             if name in kwargs:
                 raise TypeError(f"P3OLoss fixes the ReLU penalty: {name!r} is not an argument (see CELUPenaltyLoss).")
+        if isinstance(kappa, bool) or not isinstance(kappa, (int, float)) or not (0 < kappa < math.inf):
+            raise ValueError(f"kappa must be a finite number > 0, got {kappa!r}.")
         super().__init__(actor_network, critic_network, cost_critic_network, penalty="relu", eta=kappa, **kwargs)

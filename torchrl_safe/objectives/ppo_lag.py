@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import inspect
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
@@ -10,7 +11,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams, is_tensor_collection
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule, dispatch
 from tensordict.utils import NestedKey
-from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives import ClipPPOLoss, PPOLoss
 from torchrl.objectives.ppo import _check_advantage_broadcast
 from torchrl.objectives.utils import (
     _cache_values,
@@ -30,11 +31,102 @@ _PENALTY_NORMALIZATIONS = ("sum", "none", "diff")
 _COST_SURROGATES = ("mixed", "pessimistic")
 _COST_ADVANTAGE_NORMALIZATIONS = ("center", "standardize", "none")
 
+# The keyword arguments ClipPPOLoss and PPOLoss name (PPOLoss swallows any other silently).
+_PPO_KWARGS = frozenset(
+    name
+    for cls in (ClipPPOLoss, PPOLoss)
+    for name, p in inspect.signature(cls.__init__).parameters.items()
+    if p.kind is inspect.Parameter.KEYWORD_ONLY or p.kind is inspect.Parameter.POSITIONAL_OR_KEYWORD
+) - {"self", "actor_network", "critic_network"}
+# Arguments users bring from elsewhere, with where they belong.
+_MISPLACED_KWARGS = {
+    "cost_limit": "the multiplier's controller takes it (torchrl_safe.lagrange.LagrangeMultiplier(cost_limit=...)); "
+                  "the loss reads lam through set_multiplier",
+}
+
+
+def _check_kwargs(owner: str, kwargs: dict, extra: tuple[str, ...] = ()) -> None:
+    """Raises ``TypeError`` for a keyword argument that neither ``owner`` nor ``ClipPPOLoss`` takes."""
+    for name in kwargs:
+        if name in _PPO_KWARGS or name in extra:
+            continue
+        hint = _MISPLACED_KWARGS.get(name)
+        raise TypeError(
+            f"{owner} got an unexpected keyword argument {name!r}"
+            + (f": {hint}." if hint else " (not one of its own nor of torchrl's ClipPPOLoss).")
+        )
+
+
+def _time_slices(ndim: int):
+    """Index tuples selecting steps ``[0, T-1)`` and ``[1, T)`` along the last batch dim of ``ndim`` dims."""
+    lead = (slice(None),) * (ndim - 1)
+    return (*lead, slice(None, -1)), (*lead, slice(1, None))
+
+
+def _next_key(key: NestedKey) -> tuple:
+    return ("next", key) if isinstance(key, str) else ("next", *key)
+
+
+def trajectory_break(tensordict: TensorDictBase, obs_keys: Sequence[NestedKey], done_keys: Sequence[NestedKey]):
+    """Why ``tensordict`` is not trajectory-shaped, or ``None`` if it is (as far as can be checked).
+
+    Trajectory-shaped means ``[*B, T]`` with time on the last batch dim, steps in
+    order: wherever step ``t`` is not done, ``("next", k)`` at ``t`` equals ``k`` at
+    ``t + 1`` for the observation keys ``obs_keys`` present at both places (a
+    collector writes exactly that). A shuffled replay-buffer sample breaks it.
+    A flat ``[N]`` batch in which no observation key can be compared is refused
+    (it cannot be told from a shuffled one); a ``[*B, T]`` batch with ``B``
+    non-empty is then accepted.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_safe.objectives.ppo_lag import trajectory_break
+        >>> obs = torch.arange(5.0).unsqueeze(-1)
+        >>> td = TensorDict({"observation": obs[:-1], ("next", "observation"): obs[1:],
+        ...                  ("next", "done"): torch.zeros(4, 1, dtype=torch.bool)}, [4])
+        >>> trajectory_break(td, ["observation"], ["done"]) is None
+        True
+        >>> trajectory_break(td[torch.tensor([2, 0, 3, 1])], ["observation"], ["done"])[:23]
+        "('next', 'observation')"
+    """
+    if tensordict.batch_dims == 0:
+        return "it has no batch dimension (a single step)"
+    keys = tensordict.keys(True, True)
+    compared = [k for k in dict.fromkeys(obs_keys) if k in keys and _next_key(k) in keys]
+    if not compared:
+        if tensordict.batch_dims == 1:
+            return ("it is a flat batch in which no input of the critics (" + ", ".join(map(repr, obs_keys))
+                    + ") is found both at the root and under 'next', so the order of its steps cannot be checked")
+        return None
+    n = tensordict.shape[-1]
+    if n < 2:
+        return None
+    before, after = _time_slices(tensordict.batch_dims)
+    shape = (*tensordict.shape[:-1], n - 1, -1)
+    boundary = torch.zeros(tensordict.shape[:-1] + (n - 1,), dtype=torch.bool, device=tensordict.device)
+    for key in dict.fromkeys((*done_keys, "truncated")):
+        flag = tensordict.get(_next_key(key), None)
+        if flag is not None:
+            boundary = boundary | flag[before].reshape(shape).any(-1).to(boundary.device)
+    mask = tensordict.get(("collector", "mask"), None)
+    valid = None if mask is None else (mask[before] & mask[after]).reshape(shape).all(-1)
+    for key in compared:
+        same = (tensordict.get(_next_key(key))[before] == tensordict.get(key)[after]).reshape(shape).all(-1)
+        broken = ~same.to(boundary.device) & ~boundary
+        if valid is not None:
+            broken = broken & valid.to(boundary.device)
+        if bool(broken.any()):
+            where = tuple(int(i) for i in broken.nonzero()[0])
+            return (f"{_next_key(key)!r} at step {where} differs from {key!r} at the step after it, "
+                    "which is not done: its steps are not consecutive (e.g. a shuffled ReplayBuffer sample)")
+    return None
+
 
 class ClipPPOLagLoss(ClipPPOLoss):
     """Clipped PPO loss with a cost critic and Lagrange multipliers (PPO-Lagrangian).
 
-    A drop-in for :class:`~torchrl.objectives.ClipPPOLoss` (Schulman et al. 2017)
+    A drop-in for `torchrl.objectives.ClipPPOLoss` (Schulman et al. 2017)
     for constrained MDPs: maximise ``J_R`` subject to ``J_Ci <= d_i``, ``i = 1..m``,
     through the Lagrangian ``J_R - sum_i lam_i (J_Ci - d_i)`` (Ray et al. 2019;
     PID-controlled ``lam``: Stooke et al. 2020). It adds a cost critic ``V_C``
@@ -66,13 +158,25 @@ class ClipPPOLagLoss(ClipPPOLoss):
     plus ``cost`` (``"cost"``, read as ``("next", "cost")``, ``[*B, m]``),
     ``cost_value`` (``"cost_value"``, an out_key of the cost critic),
     ``cost_advantage`` (``"cost_advantage"``) and ``cost_value_target``
-    (``"cost_value_target"``). Missing advantages are computed in :meth:`forward`
-    by the value estimators, as ``ClipPPOLoss`` does; precomputing them once per
-    batch with :meth:`compute_advantage` is the usual choice.
+    (``"cost_value_target"``).
 
-    **Outputs.** ``loss_objective`` (actor), ``loss_critic`` (reward critic),
-    ``loss_cost_critic`` (cost critic) and ``loss_entropy`` (actor), which sum
-    to the total loss, plus detached metrics: ``lagrange_multiplier`` (``[m]``),
+    **Advantages.** Compute both advantages once per collected batch, *before*
+    splitting it into minibatches (``ReplayBuffer.extend``), with
+    :meth:`compute_advantage` (reward and cost GAE). If an advantage is missing,
+    :meth:`forward` estimates it, as ``ClipPPOLoss`` does, but only on
+    trajectory-shaped data (``[*B, T]`` in time order, see
+    `trajectory_break`); on anything else (a shuffled minibatch, where GAE
+    would mix unrelated steps) it raises ``ValueError`` naming
+    ``compute_advantage``. This holds for the reward and for the cost: running
+    TorchRL's ``GAE`` for the reward alone before ``extend`` is refused too.
+
+    **Outputs.** ``loss_objective`` (actor), ``loss_critic`` (both critics:
+    the reward critic's loss plus the cost critic's, ``cost_critic_coeff``
+    times its own) and ``loss_entropy`` (actor), which sum to the total loss:
+    TorchRL's usual ``loss_objective + loss_critic + loss_entropy`` trains
+    every network of the loss. With ``separate_cost_critic_loss=True`` the cost
+    critic's loss is reported as its own ``loss_cost_critic`` instead (then sum
+    all ``loss_*`` entries). Plus detached metrics: ``lagrange_multiplier`` (``[m]``),
     ``cost_surrogate`` (``mean(r * A_C)``, ``[m]``), ``kl_approx``,
     ``clip_fraction``, ``entropy``, ``ESS``, ``max_ratio``, ``mean_ratio``,
     ``explained_variance`` and ``cost_explained_variance``.
@@ -92,11 +196,19 @@ class ClipPPOLagLoss(ClipPPOLoss):
             lam . x_C``, for a PID controller with ``diff_norm=True``).
         cost_surrogate (str): ``"mixed"`` (mixed advantage inside the PPO clip,
             default) or ``"pessimistic"`` (cost surrogate ``max(r A_C, clip(r) A_C)``).
-        normalize_advantage (bool): standardise the reward advantage. Defaults
-            to ``True`` (OmniSafe; ``ClipPPOLoss``'s default is ``False``).
+        normalize_advantage (bool): standardise the reward advantage over the
+            loss input. Defaults to ``False``, as ``ClipPPOLoss``; OmniSafe
+            standardises it (pass ``True``, or normalise once per batch yourself).
         cost_advantage_normalization (str): ``"center"`` (subtract the mean per
             constraint, default, OmniSafe), ``"standardize"`` or ``"none"``.
-        cost_critic_coeff (float): weight of ``loss_cost_critic``. Defaults to ``1.0``.
+            Centring keeps the cost advantages' scale and makes ``mean(r A_C)``
+            0 at ``r = 1``.
+        cost_critic_coeff (float): weight of the cost critic's loss. Defaults to ``1.0``.
+        separate_cost_critic_loss (bool): report the cost critic's loss as
+            ``loss_cost_critic`` instead of adding it to ``loss_critic``.
+            Defaults to ``False``. With ``reduction="none"``, ``loss_critic`` is
+            then per sample the reward critic's loss plus the cost critic's
+            summed over the constraints.
         critic_l2_coeff (float): adds ``loss_critic_l2 = critic_l2_coeff * sum(theta^2)``
             over both critics' parameters (OmniSafe's ``use_critic_norm`` with
             ``critic_norm_coef``, 0.001 in its PPO-family configs; the recipes use that).
@@ -108,6 +220,13 @@ class ClipPPOLagLoss(ClipPPOLoss):
             ``separate_losses``, ``reduction``, ``clip_value``, ``functional``,
             ``delay_actor``, ``max_importance_ratio``, ``device``,
             ``normalize_advantage_exclude_dims``, ...). ``advantage_norm`` is not supported.
+
+    Raises:
+        TypeError: a keyword argument neither this loss nor ``ClipPPOLoss`` takes
+            (e.g. ``cost_limit``, which belongs to the multiplier's controller).
+        ValueError: an invalid setting; at run time, a cost, cost critic or
+            cost advantage whose width is not ``num_constraints``, or an
+            advantage to estimate on data that is not trajectory-shaped.
 
     Examples:
         >>> import torch
@@ -147,11 +266,13 @@ class ClipPPOLagLoss(ClipPPOLoss):
         >>> loss.set_multiplier(controller.update(torch.tensor([30.0, 5.0])))
         >>> out = loss(data.reshape(-1))
         >>> sorted(k for k in out.keys() if k.startswith("loss_"))
-        ['loss_cost_critic', 'loss_critic', 'loss_entropy', 'loss_objective']
+        ['loss_critic', 'loss_entropy', 'loss_objective']
         >>> out["lagrange_multiplier"]
         tensor([0.0360, 0.0000])
-        >>> total = sum(v for k, v in out.items() if k.startswith("loss_"))
+        >>> total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]  # TorchRL's sum
         >>> total.backward()
+        >>> cost_critic.module.weight.grad is not None  # the cost critic trains too
+        True
 
     References:
         Schulman, Wolski, Dhariwal, Radford, Klimov (2017), "Proximal Policy
@@ -200,13 +321,15 @@ class ClipPPOLagLoss(ClipPPOLoss):
         lagrange_multiplier_init: float | Sequence[float] = 0.0,
         penalty_normalization: Literal["sum", "none", "diff"] = "sum",
         cost_surrogate: Literal["mixed", "pessimistic"] = "mixed",
-        normalize_advantage: bool = True,
+        normalize_advantage: bool = False,
         cost_advantage_normalization: Literal["center", "standardize", "none"] = "center",
         cost_critic_coeff: float = 1.0,
+        separate_cost_critic_loss: bool = False,
         critic_l2_coeff: float = 0.0,
         clip_epsilon: float = 0.2,
         **kwargs,
     ):
+        _check_kwargs(type(self).__name__, kwargs)
         # ClipPPOLoss's keyword aliases
         actor_network = kwargs.pop("actor", None) or actor_network
         critic_network = kwargs.pop("critic", None) or critic_network
@@ -223,6 +346,7 @@ class ClipPPOLagLoss(ClipPPOLoss):
         )
         # The parent normalises in its own forward only; ours normalises each advantage itself.
         self.normalize_advantage = bool(normalize_advantage)
+        self.separate_cost_critic_loss = bool(separate_cost_critic_loss)
         self.num_constraints = num_constraints
         self.penalty_normalization = penalty_normalization
         self.cost_surrogate = cost_surrogate
@@ -315,7 +439,9 @@ class ClipPPOLagLoss(ClipPPOLoss):
     def out_keys(self):
         if self._out_keys is None:
             keys = list(ClipPPOLoss.out_keys.fget(self))
-            keys.extend(["loss_cost_critic", "lagrange_multiplier", "cost_surrogate"])
+            if self.separate_cost_critic_loss:
+                keys.append("loss_cost_critic")
+            keys.extend(["lagrange_multiplier", "cost_surrogate"])
             if self.critic_l2_coeff:
                 keys.append("loss_critic_l2")
             if self.log_explained_variance:
@@ -407,7 +533,12 @@ class ClipPPOLagLoss(ClipPPOLoss):
         Runs :attr:`value_estimator` and :attr:`cost_value_estimator` without
         gradients, on ``[*B, T]`` data from a collector. Call it once per batch,
         before splitting into minibatches.
+
+        Raises:
+            ValueError: the cost or the cost critic's output is not
+                ``num_constraints`` wide.
         """
+        self._check_cost_width(tensordict)
         self.value_estimator(
             tensordict,
             params=self._cached_critic_network_params_detached,
@@ -422,9 +553,39 @@ class ClipPPOLagLoss(ClipPPOLoss):
 
     # ------------------------------------------------------------------ advantages
 
+    def _check_cost_width(self, tensordict: TensorDictBase) -> None:
+        key = _next_key(self.tensor_keys.cost)
+        cost = tensordict.get(key, None)
+        if cost is None:
+            return  # the estimator names the missing key
+        m = self.num_constraints
+        width = cost.shape[-1] if cost.ndim > tensordict.batch_dims else None
+        if width != m:
+            raise ValueError(
+                f"num_constraints={m} but the cost {key!r} has shape {tuple(cost.shape)} for the batch "
+                f"{tuple(tensordict.shape)}: {width if width is not None else 'no'} constraint columns. The cost, "
+                f"the cost critic's output and num_constraints must have the same width m (cost [*batch, m])."
+            )
+
+    def _check_trajectory_shaped(self, tensordict: TensorDictBase, missing: NestedKey) -> None:
+        """Refuses to estimate an advantage on data whose steps are not consecutive (see `trajectory_break`)."""
+        keys = self.tensor_keys
+        obs_keys = [*self.critic_network.in_keys, *self.cost_critic_network.in_keys]
+        reason = trajectory_break(tensordict, obs_keys, [keys.done, keys.terminated])
+        if reason is not None:
+            raise ValueError(
+                f"{type(self).__name__}: the input has no {missing!r}, and the value estimator cannot compute it "
+                f"here: {reason}. GAE needs whole trajectories. Call loss.compute_advantage(batch) (reward and "
+                f"cost advantages) on the collected [*B, T] batch before splitting it (before ReplayBuffer.extend)."
+            )
+
     def _get_advantages(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         keys = self.tensor_keys
         reward_adv = tensordict.get(keys.advantage, None)
+        cost_adv = tensordict.get(keys.cost_advantage, None)
+        if reward_adv is None or cost_adv is None:
+            self._check_trajectory_shaped(tensordict, keys.advantage if reward_adv is None else keys.cost_advantage)
+            self._check_cost_width(tensordict)
         if reward_adv is None:
             self.value_estimator(
                 tensordict,
@@ -432,7 +593,6 @@ class ClipPPOLagLoss(ClipPPOLoss):
                 target_params=self.target_critic_network_params,
             )
             reward_adv = tensordict.get(keys.advantage)
-        cost_adv = tensordict.get(keys.cost_advantage, None)
         if cost_adv is None:
             self.cost_value_estimator(
                 tensordict,
@@ -443,8 +603,9 @@ class ClipPPOLagLoss(ClipPPOLoss):
         m = self.num_constraints
         if cost_adv.shape != (*reward_adv.shape[:-1], m):
             raise ValueError(
-                f"The cost advantage {keys.cost_advantage!r} has shape {tuple(cost_adv.shape)}; expected "
-                f"{(*reward_adv.shape[:-1], m)} (the reward advantage's batch shape, then num_constraints={m})."
+                f"The cost advantage {keys.cost_advantage!r} has shape {tuple(cost_adv.shape)}, so "
+                f"{cost_adv.shape[-1]} constraint columns; expected {(*reward_adv.shape[:-1], m)} (the reward "
+                f"advantage's batch shape, then num_constraints={m})."
             )
         if self.normalize_advantage and reward_adv.numel() > 1:
             reward_adv = self._standardize_advantage(reward_adv, tensordict)
@@ -620,7 +781,14 @@ class ClipPPOLagLoss(ClipPPOLoss):
         loss_critic, value_clip_fraction, explained_variance = self.loss_critic(tensordict)
         td_out.set("loss_critic", loss_critic)
         loss_cost_critic, cost_clip_fraction, cost_explained_variance = self.loss_cost_critic(tensordict)
-        td_out.set("loss_cost_critic", loss_cost_critic)
+        if self.separate_cost_critic_loss:
+            td_out.set("loss_cost_critic", loss_cost_critic)
+        elif self.reduction == "none":  # per sample: the reward critic's loss plus the cost critic's, summed over m
+            td_out.set("loss_critic", loss_critic + loss_cost_critic.sum(-1, keepdim=True))
+        else:  # each reduced on its own: the same total as the two separate entries
+            td_out.set("loss_critic", self._reduce_loss(loss_critic, tensordict).squeeze(-1)
+                       + self._reduce_loss(loss_cost_critic, tensordict).squeeze(-1))
+            keep_reduced = (*keep_reduced, "loss_critic")
         if self.critic_l2_coeff:
             td_out.set("loss_critic_l2", self.critic_l2_penalty())
             keep_reduced = (*keep_reduced, "loss_critic_l2")
