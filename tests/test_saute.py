@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import math
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -122,7 +123,8 @@ def test_normaliser_hand_values():
     assert saute_normaliser(25.0, 1 - 1e-12, 1000) == pytest.approx(25.0, rel=1e-6)
     # OmniSafe defaults: 25 * (1 - 0.999**1000) / 0.001 / 1000
     assert saute_normaliser(25.0, 0.999, 1000) == pytest.approx(25 * (1 - 0.999**1000) / 0.001 / 1000, rel=1e-12)
-    t = SauteStateAugmentation()
+    assert SauteStateAugmentation().max_episode_steps is None  # read from the env it is appended to
+    t = SauteStateAugmentation(max_episode_steps=1000)
     assert (t.cost_limit.item(), t.saute_gamma, t.max_episode_steps, t.unsafe_reward) == (25.0, 0.999, 1000, -1.0)
     assert t.initial_safety_state.item() == 1.0
     assert t.normaliser.item() == pytest.approx(15.8076, abs=1e-4)
@@ -275,18 +277,19 @@ def test_set_budget_updates_spec_bound_and_next_resets():
 
 
 def test_check_env_specs_single():
-    check_env_specs(scripted([[0.5, 1.0, 1.0]], [3], batched=False, cost_limit=2.0))
+    check_env_specs(scripted([[0.5, 1.0, 1.0]], [3], batched=False, cost_limit=2.0, max_episode_steps=1000))
 
 
 def _worker(concat_to=None):
-    return scripted([[0.5, 1.0, 1.0]], [3], batched=False, cost_limit=2.0, concat_to=concat_to)
+    return scripted([[0.5, 1.0, 1.0]], [3], batched=False, cost_limit=2.0, concat_to=concat_to,
+                    max_episode_steps=1000)
 
 
 def test_check_env_specs_serial_and_outer():
     check_env_specs(SerialEnv(2, functools.partial(_worker, "observation")))
     outer = TransformedEnv(
         SerialEnv(2, functools.partial(scripted, [[0.5, 1.0, 1.0]], [3], False, no_transform=True)),
-        SauteStateAugmentation(cost_limit=2.0),
+        SauteStateAugmentation(cost_limit=2.0, max_episode_steps=1000),
     )
     check_env_specs(outer)
 
@@ -445,3 +448,81 @@ def test_bounded_specs_are_extended():
     td = env.rollout(2)
     assert flat(td["next", "reward"]) == [1, -1]
     check_env_specs(env)
+
+
+# ---------------------------------------------------------------------------------------
+# The episode length T, scalar arguments, non-finite costs
+# ---------------------------------------------------------------------------------------
+def _tilt(td):
+    return (td["next", "observation"][..., 1].abs() > 0.5).float()
+
+
+def test_episode_length_is_read_from_the_env():
+    from torchrl.envs import GymEnv
+
+    from torchrl_safe.envs import CostTransform, make_env
+
+    # Pendulum's episodes last 200 steps: d~ = d (1 - g^200) / (1 - g) / 200, not the 1000-step one
+    env = TransformedEnv(GymEnv("Pendulum-v1"), Compose(CostTransform(fn=_tilt), SauteStateAugmentation()))
+    saute = env.transform[-1]
+    check_env_specs(env)
+    assert saute.max_episode_steps == 200
+    assert saute.normaliser.item() == pytest.approx(saute_normaliser(25.0, 0.999, 200), rel=1e-6)
+    td = env.rollout(3)
+    z1 = (1 - td["next", "cost"][0].item() / saute_normaliser(25.0, 0.999, 200)) / 0.999
+    assert td["next", "safety_state"][0].item() == pytest.approx(z1, rel=1e-6)
+    # a StepCounter time limit before it is the episode length (the shorter one wins)
+    env = TransformedEnv(GymEnv("Pendulum-v1"),
+                         Compose(StepCounter(max_steps=50), CostTransform(fn=_tilt), SauteStateAugmentation()))
+    assert env.transform[-1].max_episode_steps == 50 and env.observation_spec["safety_state"] is not None
+    # torchrl_safe's tasks: their max_episode_steps
+    env = make_env("SafetyHalfCheetahVelocity-v1", max_episode_steps=300)
+    env.append_transform(SauteStateAugmentation())
+    env.observation_spec
+    assert env.transform[-1].max_episode_steps == 300
+
+
+def test_episode_length_contradicting_the_env_or_missing_raises():
+    from torchrl.envs import GymEnv
+
+    from torchrl_safe.envs import CostTransform
+
+    env = TransformedEnv(GymEnv("Pendulum-v1"),
+                         Compose(CostTransform(fn=_tilt), SauteStateAugmentation(max_episode_steps=1000)))
+    with pytest.raises(ValueError, match=r"max_episode_steps=1000 but the env's episodes last 200"):
+        env.observation_spec
+    # an env with no declared time limit, and offline use: T must be given when g < 1
+    with pytest.raises(ValueError, match="max_episode_steps=T"):
+        scripted([[0.5]], [3], batched=False, cost_limit=2.0).observation_spec
+    with pytest.raises(ValueError, match="max_episode_steps=T"):
+        SauteStateAugmentation(cost_limit=2.0)(_transitions())
+    SauteStateAugmentation(cost_limit=2.0, max_episode_steps=10)(_transitions())
+    SauteStateAugmentation(cost_limit=2.0, saute_gamma=1.0)(_transitions())  # g = 1: T is not needed
+
+
+@pytest.mark.parametrize("kind", [float, np.float32, np.float64, torch.tensor, lambda v: torch.tensor([v])])
+def test_numpy_and_torch_scalars_are_accepted(kind):
+    t = SauteStateAugmentation(cost_limit=kind(4.0), saute_gamma=kind(0.5), unsafe_reward=kind(-2.0),
+                               initial_safety_state=kind(1.0), max_episode_steps=np.int64(2))
+    assert t.saute_gamma == 0.5 and t.unsafe_reward == -2.0 and t.max_episode_steps == 2
+    assert isinstance(t.saute_gamma, float) and type(t.max_episode_steps) is int
+    assert t.normaliser.item() == pytest.approx(3.0)  # 4 * 0.75 / 0.5 / 2
+    assert SauteStateAugmentation(max_episode_steps=torch.tensor(7)).max_episode_steps == 7
+
+
+@pytest.mark.parametrize("name,value", [("saute_gamma", True), ("saute_gamma", "0.9"), ("unsafe_reward", None),
+                                        ("max_episode_steps", 10.5), ("max_episode_steps", torch.tensor([1, 2]))])
+def test_non_numeric_scalars_raise_naming_the_argument(name, value):
+    with pytest.raises(TypeError, match=name):
+        SauteStateAugmentation(**{name: value})
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_non_finite_cost_raises(bad):
+    env = scripted([[0.5, bad, 1.0]], [100], batched=False, cost_limit=2.0, saute_gamma=1.0)
+    with pytest.raises(ValueError, match=r"non-finite cost .*'cost'"):
+        env.rollout(3)
+    td = _transitions()
+    td["next", "cost"][0] = bad
+    with pytest.raises(ValueError, match="non-finite cost"):
+        SauteStateAugmentation(cost_limit=2.0, saute_gamma=1.0)(td)

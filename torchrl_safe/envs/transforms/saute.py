@@ -26,17 +26,19 @@ without special care.
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import Transform
+from torchrl.envs import Compose, StepCounter, Transform
 
 from ..cost_spec import COST_KEY
 
-__all__ = ["SauteStateAugmentation", "SAFETY_STATE_KEY", "RAW_REWARD_KEY"]
+__all__ = ["SauteStateAugmentation", "SAFETY_STATE_KEY", "RAW_REWARD_KEY", "episode_length", "saute_normaliser"]
 
 #: Default key of the safety state z (observation and state entry).
 SAFETY_STATE_KEY = "safety_state"
@@ -58,6 +60,54 @@ def _positive_vector(value, name: str) -> torch.Tensor:
     if not bool(torch.isfinite(t).all()) or not bool((t > 0).all()):
         raise ValueError(f"{name} must be positive and finite (one value per constraint), got {t.tolist()}.")
     return t
+
+
+def _scalar(value, name: str, kind: type = numbers.Real, expected: str = "a real number"):
+    """``value`` as a Python number: numbers, numpy scalars and one-element tensors/arrays; bools refused."""
+    if isinstance(value, torch.Tensor) and value.numel() == 1:
+        value = value.item()
+    elif isinstance(value, (np.ndarray, np.generic)) and np.size(value) == 1:
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, kind):
+        raise TypeError(f"{name} must be {expected}, got {value!r} ({type(value).__name__}).")
+    return value
+
+
+def episode_length(env) -> int | None:
+    """The episode length an env imposes, or ``None`` if it declares none.
+
+    The shortest of: the ``max_steps`` of a ``StepCounter`` among a
+    ``TransformedEnv``'s transforms, the base env's ``max_episode_steps``
+    (torchrl_safe's tasks) and, for a gymnasium-backed base env
+    (``GymEnv``/``GymWrapper``), its ``spec.max_episode_steps``.
+
+    >>> from torchrl.envs import GymEnv, StepCounter, TransformedEnv
+    >>> episode_length(GymEnv("Pendulum-v1"))
+    200
+    >>> episode_length(TransformedEnv(GymEnv("Pendulum-v1"), StepCounter(max_steps=50)))
+    50
+    """
+    limits = []
+    stack = [getattr(env, "transform", None)]
+    while stack:
+        t = stack.pop()
+        if t is None:
+            continue
+        if isinstance(t, Compose):
+            stack.extend(t.transforms)
+        elif isinstance(t, StepCounter) and t.max_steps is not None:
+            limits.append(int(t.max_steps))
+    base = getattr(env, "base_env", env)
+    # instance attributes only: batched envs forward unknown attributes to their workers
+    attrs = getattr(base, "__dict__", {})
+    own = attrs.get("max_episode_steps")
+    if isinstance(own, numbers.Integral) and not isinstance(own, bool):
+        limits.append(int(own))
+    gym_spec = getattr(attrs.get("_env"), "spec", None)
+    gym_limit = getattr(gym_spec, "max_episode_steps", None)
+    if isinstance(gym_limit, numbers.Integral) and not isinstance(gym_limit, bool):
+        limits.append(int(gym_limit))
+    return min(limits) if limits else None
 
 
 def saute_normaliser(cost_limit: float, saute_gamma: float, max_episode_steps: int) -> float:
@@ -125,7 +175,13 @@ class SauteStateAugmentation(Transform):
             (OmniSafe; the original code uses 0.99, OmniSafe's navigation
             configs 0.9999).
         max_episode_steps: T in the budget rescaling, the episode length.
-            Defaults to 1000.
+            Defaults to ``None``: read from the env the transform is appended
+            to (`episode_length`: a ``StepCounter(max_steps=...)`` before it,
+            the base env's ``max_episode_steps``, or a gymnasium env's
+            ``spec.max_episode_steps``; e.g. 200 on Pendulum-v1, 1000 on the
+            Safety tasks). Required offline (no env) unless ``saute_gamma = 1``,
+            where ``d~ = d`` does not depend on T. A value that contradicts
+            the env's raises.
         unsafe_reward: the reward once the budget is spent. Defaults to -1.0
             (OmniSafe; the original code uses 0, OmniSafe's navigation
             configs -0.2).
@@ -139,11 +195,15 @@ class SauteStateAugmentation(Transform):
         concat_to: if given, an observation key (e.g. ``"observation"``) of
             shape ``[*batch, D]`` to which z is appended at each step and reset.
 
+    The float arguments accept Python, numpy and one-element torch numbers.
+
     Raises:
         ValueError: a non-positive or non-finite ``cost_limit`` or
             ``initial_safety_state``, ``saute_gamma`` outside ``(0, 1]``, a
-            non-positive ``max_episode_steps``, a non-finite ``unsafe_reward``,
-            or mismatched numbers of constraints.
+            non-positive ``max_episode_steps`` (or none to be found, or one
+            other than the env's), a non-finite ``unsafe_reward``, mismatched
+            numbers of constraints, or a NaN or infinite cost at a step.
+        TypeError: a non-numeric argument.
         KeyError: the env has no ``cost_key`` (or ``reward_key``) in its reward
             spec, or a step / transition lacks the entries read.
 
@@ -164,7 +224,7 @@ class SauteStateAugmentation(Transform):
         self,
         cost_limit: float | Sequence[float] = 25.0,
         saute_gamma: float = 0.999,
-        max_episode_steps: int = 1000,
+        max_episode_steps: int | None = None,
         unsafe_reward: float = -1.0,
         *,
         initial_safety_state: float | Sequence[float] = 1.0,
@@ -174,7 +234,9 @@ class SauteStateAugmentation(Transform):
         safety_state_key: NestedKey = SAFETY_STATE_KEY,
         concat_to: NestedKey | None = None,
     ):
-        cost_limit_t, z0 = self._validate(cost_limit, saute_gamma, max_episode_steps, unsafe_reward, initial_safety_state)
+        cost_limit_t, z0, saute_gamma, max_episode_steps, unsafe_reward = self._validate(
+            cost_limit, saute_gamma, max_episode_steps, unsafe_reward, initial_safety_state
+        )
         super().__init__(
             in_keys=[cost_key, reward_key],
             out_keys=[safety_state_key, reward_key, raw_reward_key],
@@ -184,16 +246,15 @@ class SauteStateAugmentation(Transform):
         self.raw_reward_key = raw_reward_key
         self.safety_state_key = safety_state_key
         self.concat_to = concat_to
-        self.saute_gamma = float(saute_gamma)
-        self.max_episode_steps = int(max_episode_steps)
-        self.unsafe_reward = float(unsafe_reward)
-        normaliser = torch.tensor(
-            [saute_normaliser(d, self.saute_gamma, self.max_episode_steps) for d in cost_limit_t.tolist()],
-            dtype=torch.float64,
-        )
+        self.saute_gamma = saute_gamma
+        self._max_episode_steps = max_episode_steps  # None: read from the env when first needed
+        self.unsafe_reward = unsafe_reward
         # float64 copies for exact bookkeeping; float32 ones for the step arithmetic.
         self.register_buffer("_cost_limit", cost_limit_t)
-        self.register_buffer("_normaliser", normaliser.to(torch.float32))
+        # NaN until T is known (saute_gamma < 1 and T to be read from the env)
+        self.register_buffer("_normaliser", torch.full_like(cost_limit_t, math.nan, dtype=torch.float32))
+        if max_episode_steps is not None or saute_gamma == 1.0:
+            self._set_normaliser()
         self.register_buffer("_initial_safety_state", z0.to(torch.float32))
         self.register_buffer("_safety_state_high_ref", z0.clone())
         self._num_constraints: int | None = None
@@ -202,22 +263,68 @@ class SauteStateAugmentation(Transform):
     @staticmethod
     def _validate(cost_limit, saute_gamma, max_episode_steps, unsafe_reward, initial_safety_state):
         cost_limit_t = _positive_vector(cost_limit, "cost_limit")
-        if isinstance(saute_gamma, bool) or not isinstance(saute_gamma, (int, float)):
-            raise TypeError(f"saute_gamma must be a number in (0, 1], got {saute_gamma!r}.")
-        if not (0.0 < float(saute_gamma) <= 1.0):
+        saute_gamma = float(_scalar(saute_gamma, "saute_gamma", expected="a number in (0, 1]"))
+        if not (0.0 < saute_gamma <= 1.0):
             raise ValueError(f"saute_gamma must be in (0, 1], got {saute_gamma}.")
-        if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int) or max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be a positive int, got {max_episode_steps!r}.")
-        if isinstance(unsafe_reward, bool) or not isinstance(unsafe_reward, (int, float)) or not math.isfinite(
-            unsafe_reward
-        ):
+        if max_episode_steps is not None:
+            max_episode_steps = _scalar(max_episode_steps, "max_episode_steps", numbers.Integral, "a positive int")
+            if max_episode_steps < 1:
+                raise ValueError(f"max_episode_steps must be a positive int, got {max_episode_steps!r}.")
+            max_episode_steps = int(max_episode_steps)
+        unsafe_reward = float(_scalar(unsafe_reward, "unsafe_reward", expected="a finite number"))
+        if not math.isfinite(unsafe_reward):
             raise ValueError(f"unsafe_reward must be a finite number, got {unsafe_reward!r}.")
         z0 = _positive_vector(initial_safety_state, "initial_safety_state")
         if cost_limit_t.numel() > 1 and z0.numel() > 1 and cost_limit_t.numel() != z0.numel():
             raise ValueError(
                 f"cost_limit has {cost_limit_t.numel()} constraints but initial_safety_state has {z0.numel()}."
             )
-        return cost_limit_t, z0
+        return cost_limit_t, z0, saute_gamma, max_episode_steps, unsafe_reward
+
+    # -- the episode length ------------------------------------------------------------
+    @property
+    def max_episode_steps(self) -> int | None:
+        """T of the budget rescaling: the one given, else the env's (`episode_length`), else ``None``."""
+        if self._max_episode_steps is None:
+            found = self._env_episode_length()
+            if found is not None:
+                self._max_episode_steps = found
+                self._set_normaliser()
+        return self._max_episode_steps
+
+    def _env_episode_length(self) -> int | None:
+        try:
+            parent = self.parent
+        except AttributeError:
+            parent = None
+        return None if parent is None else episode_length(parent)
+
+    def _check_episode_length(self) -> None:
+        """Raises where the given T contradicts the env's, or where T is needed and nowhere to be found."""
+        given = self._max_episode_steps
+        found = self._env_episode_length()
+        if given is not None and found is not None and given != found:
+            raise ValueError(
+                f"SauteStateAugmentation: max_episode_steps={given} but the env's episodes last {found} steps "
+                f"(see episode_length): the budget normaliser d~ would be wrong. Pass max_episode_steps={found} "
+                f"or None."
+            )
+        if self.max_episode_steps is None and self.saute_gamma != 1.0:
+            raise ValueError(self._no_episode_length_message())
+
+    def _no_episode_length_message(self) -> str:
+        return (
+            f"SauteStateAugmentation: the budget rescaling d~ = d (1 - g^T) / (1 - g) / T needs the episode "
+            f"length T (saute_gamma={self.saute_gamma} < 1), and none was given or found. Pass "
+            f"max_episode_steps=T, or append the transform to an env with a time limit (a "
+            f"StepCounter(max_steps=T) before it, a torchrl_safe task, or a gymnasium env with max_episode_steps)."
+        )
+
+    def _set_normaliser(self) -> None:
+        T = self._max_episode_steps if self._max_episode_steps is not None else 1  # g = 1: T does not matter
+        values = [saute_normaliser(d, self.saute_gamma, T) for d in self._cost_limit.tolist()]
+        with torch.no_grad():
+            self._normaliser.copy_(torch.tensor(values, dtype=torch.float64))
 
     # -- the budget --------------------------------------------------------------------
     @property
@@ -227,7 +334,13 @@ class SauteStateAugmentation(Transform):
 
     @property
     def normaliser(self) -> torch.Tensor:
-        """The rescaled budget ``d~`` per constraint (float32)."""
+        """The rescaled budget ``d~`` per constraint (float32).
+
+        Raises:
+            ValueError: T is needed (``saute_gamma < 1``) and not known yet.
+        """
+        if self.max_episode_steps is None and self.saute_gamma != 1.0:
+            raise ValueError(self._no_episode_length_message())
         return self._normaliser
 
     @property
@@ -277,8 +390,10 @@ class SauteStateAugmentation(Transform):
 
     # -- specs -------------------------------------------------------------------------
     def _safety_state_spec(self, batch: torch.Size, m: int, device) -> Bounded:
-        margin = 1.0 + 4.0 * self.max_episode_steps * 2.0**-24
-        high = self._safety_state_high_ref.cpu() * self.saute_gamma ** (-self.max_episode_steps) * margin
+        self._check_episode_length()
+        T = self.max_episode_steps or 1  # g = 1: z never grows, T does not matter
+        margin = 1.0 + 4.0 * T * 2.0**-24
+        high = self._safety_state_high_ref.cpu() * self.saute_gamma ** (-T) * margin
         high = high.expand(m).to(torch.float32).expand(*batch, m).clone()
         low = torch.full_like(high, -math.inf)
         return Bounded(low=low, high=high, shape=(*batch, m), dtype=torch.float32, device=device)
@@ -386,7 +501,14 @@ class SauteStateAugmentation(Transform):
                     f"SauteStateAugmentation: cost {self.cost_key!r} has shape {tuple(cost.shape)} but the "
                     f"safety state {self.safety_state_key!r} has {tuple(z.shape)} ([*batch, m])."
                 )
-        normaliser = self._normaliser
+        finite = torch.isfinite(cost)
+        if not bool(finite.all()):
+            raise ValueError(
+                f"SauteStateAugmentation: non-finite cost {cost[~finite].flatten()[:3].tolist()} in "
+                f"{('next', self.cost_key)!r}; the safety state would be lost. Replace such costs upstream "
+                f"(CostTransform(..., nonfinite_cost=<penalty>))."
+            )
+        normaliser = self.normaliser
         if normaliser.device != z.device:
             normaliser = normaliser.to(z.device)
         if cost.dtype != z.dtype:
@@ -475,7 +597,7 @@ class SauteStateAugmentation(Transform):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(cost_limit={self._cost_limit.tolist()}, saute_gamma={self.saute_gamma}, "
-            f"max_episode_steps={self.max_episode_steps}, unsafe_reward={self.unsafe_reward}, "
+            f"max_episode_steps={self._max_episode_steps}, unsafe_reward={self.unsafe_reward}, "
             f"initial_safety_state={self._initial_safety_state.tolist()}, "
             f"safety_state_key={self.safety_state_key!r}, concat_to={self.concat_to!r})"
         )
