@@ -1,5 +1,7 @@
 import functools
 
+import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 from torchrl.collectors import Collector
@@ -189,3 +191,55 @@ def test_collector_rewardsum_and_replay_buffer():
     rb_cost.extend(rb[:])
     sample = rb_cost[:]
     torch.testing.assert_close(sample["next", "cost"], sample["next", "observation"] * 10)
+
+
+# ----------------------------------------------------------------------------- values of the wrong type or size
+
+@pytest.mark.parametrize("value, match", [
+    (None, r"fn=bad_cost.*at step 1 after the last reset is None \(NoneType\)"),
+    ("0.5", r"fn=bad_cost.*at step 1 after the last reset is '0.5' \(str\)"),
+    (object(), r"fn=bad_cost.*at step 1 after the last reset is <object object .*not convertible"),
+])
+def test_fn_returning_a_non_tensor_names_the_fn_and_the_step(value, match):
+    def bad_cost(transition):
+        return value
+
+    env = TransformedEnv(GymEnv("Pendulum-v1"), CostTransform(fn=bad_cost))
+    env.reset()
+    with pytest.raises(TypeError, match=match):
+        env.rand_step()
+
+
+class InfoEnv(gym.Env):
+    """A gymnasium env whose info["cost"] is ``value`` at every step."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self, value):
+        self.value = value
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(2, np.float32), 0.0, False, False, {"cost": self.value}
+
+
+@pytest.mark.parametrize("value, error, match", [
+    (None, TypeError, r"info\['cost'\] at step 1 of the episode is None \(NoneType\)"),
+    ("high", TypeError, r"info\['cost'\] at step 1 of the episode is 'high' \(str\)"),
+    ({"a": 1}, TypeError, r"info\['cost'\] at step 1 .*not a number"),
+    ([0.0, 1.0, 2.0], ValueError, r"info\['cost'\] at step 1 of the episode has shape \(3,\) \(3 values\); "
+                                  r"expected a number per sub-env \(batch shape \(\)\)"),
+])
+def test_info_value_of_the_wrong_type_or_size_names_the_key_and_the_step(value, error, match):
+    from torchrl.envs import GymWrapper
+
+    env = TransformedEnv(GymWrapper(InfoEnv(value)), CostTransform(from_info="cost"))
+    env.reset()
+    with pytest.raises(error, match=match):
+        env.rand_step()
+    ok = TransformedEnv(GymWrapper(InfoEnv(0.5)), CostTransform(from_info="cost"))
+    assert ok.rollout(2)["next", "cost"].flatten().tolist() == [0.5, 0.5]

@@ -66,10 +66,35 @@ def check_cost(
 
     Returns:
         the cost as float32 of shape ``expected_shape``.
+
+    Raises:
+        TypeError: ``cost`` is ``None``, a string, complex, or not convertible to a tensor.
+        ValueError: a wrong shape, or a non-finite value without ``nonfinite_cost``.
+
+    >>> import torch
+    >>> check_cost(torch.tensor([0.0, 2.0]), "cost", torch.Size([2, 1]), "step 3")
+    tensor([[0.],
+            [2.]])
+    >>> check_cost(None, "fn=my_cost", torch.Size([1]), "step 3")
+    Traceback (most recent call last):
+    ...
+    TypeError: Cost from key 'fn=my_cost' at step 3 is None (NoneType); expected a tensor of shape (1,) ([*batch, m]) or ().
     """
-    if not isinstance(cost, torch.Tensor):
-        cost = torch.as_tensor(cost)
     expected_shape = torch.Size(expected_shape)
+    if not isinstance(cost, torch.Tensor):
+        described = f"{cost!r}"[:60] + f" ({type(cost).__name__})"
+        if cost is None or isinstance(cost, (str, bytes)):
+            raise TypeError(
+                f"Cost from key {key!r} at {where} is {described}; expected a tensor of shape "
+                f"{tuple(expected_shape)} ([*batch, m]) or {tuple(expected_shape[:-1])}."
+            )
+        try:
+            cost = torch.as_tensor(cost)
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise TypeError(
+                f"Cost from key {key!r} at {where} is {described}, not convertible to a tensor; expected "
+                f"numbers of shape {tuple(expected_shape)} ([*batch, m])."
+            ) from err
     if cost.shape != expected_shape:
         if cost.numel() == expected_shape.numel() and (
             cost.shape == expected_shape[:-1] or cost.shape == (*expected_shape[:-1], 1, 1)

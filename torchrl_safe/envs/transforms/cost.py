@@ -57,9 +57,26 @@ class CostInfoReader(BaseInfoDictReader):
                     f"CostTransform(from_info=...): info has no key {key!r} at step "
                     f"{self._steps} of the episode; info keys are {sorted(info_dict)}."
                 )
-            values.append(np.asarray(info_dict[key], dtype=np.float64).reshape(self.batch_size))
+            values.append(self._read(key, info_dict[key]))
         tensordict.set(self.out_key, torch.from_numpy(np.stack(values, axis=-1)))
         return tensordict
+
+    def _read(self, key: str, value: Any) -> np.ndarray:
+        """``info[key]`` as float64 of the batch shape (one number per sub-env), or a clear error."""
+        where = f"info[{key!r}] at step {self._steps} of the episode"
+        expected = f"a number per sub-env (batch shape {tuple(self.batch_size)})"
+        if value is None or isinstance(value, (str, bytes)):
+            raise TypeError(f"CostTransform(from_info=...): {where} is {value!r} ({type(value).__name__}); "
+                            f"expected {expected}.")
+        try:
+            array = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"CostTransform(from_info=...): {where} is {value!r:.60} ({type(value).__name__}), "
+                            f"not a number; expected {expected}.") from err
+        if array.size != self.batch_size.numel():
+            raise ValueError(f"CostTransform(from_info=...): {where} has shape {array.shape} "
+                             f"({array.size} values); expected {expected}.")
+        return array.reshape(self.batch_size)
 
     @property
     def info_spec(self) -> Composite:
