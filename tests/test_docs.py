@@ -27,3 +27,114 @@ def test_tutorial_runs(path, tmp_path, monkeypatch):
             exec(compile(code, f"{path.name}[block {k}]", "exec"), namespace)
         except Exception as err:  # pragma: no cover - the message is the point
             raise AssertionError(f"{path.name}, code block {k} failed: {err!r}\n{code}") from err
+
+
+# ----------------------------------------------------------------------------- the API reference
+
+PUBLIC_PACKAGES = [
+    "torchrl_safe",
+    "torchrl_safe.envs",
+    "torchrl_safe.envs.transforms",
+    "torchrl_safe.envs.navigation",
+    "torchrl_safe.objectives",
+    "torchrl_safe.lagrange",
+    "torchrl_safe.simmer",
+]
+DIRECTIVE = re.compile(r"^::: ([\w.]+)\s*$", re.M)
+
+
+def _resolve(path: str):
+    import importlib
+
+    parts = path.split(".")
+    for cut in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:cut]))
+        except ImportError:
+            continue
+        for name in parts[cut:]:
+            obj = getattr(obj, name)
+        return obj
+    raise ImportError(path)
+
+
+def _api_pages():
+    """``{directive path: (page name, object)}`` of the mkdocstrings directives in docs/api/*.md."""
+    found = {}
+    for page in sorted((ROOT / "docs" / "api").glob("*.md")):
+        for path in DIRECTIVE.findall(page.read_text()):
+            found[path] = (page.name, _resolve(path))
+    return found
+
+
+def test_every_public_name_is_in_the_api_reference():
+    """Each name of a public package's ``__all__`` is rendered by a ``::: path`` directive of docs/api.
+
+    A directive on an object renders it; one on a module renders the names of its
+    ``__all__`` (mkdocstrings' public members), compared by identity.
+    """
+    import importlib
+    import inspect
+
+    pages = _api_pages()
+    rendered = []
+    for _, obj in pages.values():
+        rendered.append(obj)
+        if inspect.ismodule(obj):
+            names = getattr(obj, "__all__", [n for n in vars(obj) if not n.startswith("_")])
+            rendered.extend(getattr(obj, n) for n in names)
+    missing = []
+    for package in PUBLIC_PACKAGES:
+        mod = importlib.import_module(package)
+        for name in mod.__all__:
+            if name.startswith("__"):
+                continue
+            obj = getattr(mod, name)
+            if inspect.ismodule(obj):  # a subpackage: documented when some directive is inside it
+                ok = any(path.startswith(obj.__name__ + ".") or path == obj.__name__ for path in pages)
+            else:
+                ok = any(obj is r for r in rendered)
+            if not ok:
+                missing.append(f"{package}.{name}")
+    assert not missing, f"public names with no entry in docs/api/*.md: {missing}"
+
+
+SPHINX = re.compile(r":(?:py:)?(?:class|meth|func|data|mod|attr|obj|exc|ref|const):`")
+# Docstrings rendered as Markdown by mkdocstrings; the lead converts recipes/ and cli.py, the navigation
+# branch envs/navigation/, make.py and process_batch.py (then drop them from here).
+NOT_YET_CONVERTED = ("recipes/", "cli.py", "envs/navigation/", "envs/make.py", "envs/process_batch.py")
+
+
+def _docstrings(path: Path):
+    import ast
+
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            doc = ast.get_docstring(node, clean=False)
+            if doc:
+                yield getattr(node, "name", "<module>"), node.body[0].lineno, doc
+
+
+def _converted_modules():
+    package = ROOT / "torchrl_safe"
+    return [p for p in sorted(package.rglob("*.py"))
+            if not any(p.relative_to(package).as_posix().startswith(x) for x in NOT_YET_CONVERTED)]
+
+
+def test_docstrings_are_markdown_not_restructuredtext():
+    bad = []
+    for path in _converted_modules():
+        for name, line, doc in _docstrings(path):
+            for k, text in enumerate(doc.splitlines()):
+                stripped = text.strip()
+                if SPHINX.search(text) or (stripped.endswith("::") and not stripped.startswith(">>>")) \
+                        or stripped.startswith(".. "):
+                    bad.append(f"{path.relative_to(ROOT)}:{line + k} ({name}): {stripped}")
+    assert not bad, "Sphinx roles / reST markup in docstrings (write `Name` in backticks):\n" + "\n".join(bad)
+
+
+def test_the_role_check_catches_a_role():
+    assert SPHINX.search("see :class:`~torchrl.envs.ParallelEnv`") and SPHINX.search(":meth:`forward`")
+    assert not SPHINX.search("see `ParallelEnv` and ``x::y``")
+    assert len(_converted_modules()) > 20

@@ -2,7 +2,7 @@
 
 A controller turns the mean episode cost ``J_C`` of recent episodes into the
 multiplier ``lam`` (one entry per constraint) that a Lagrangian loss such as
-:class:`~torchrl_safe.objectives.ClipPPOLagLoss` reads from its
+`ClipPPOLagLoss` reads from its
 ``lagrange_multiplier`` buffer. All controllers share one small interface:
 
 - ``update(episode_cost) -> lam``: one step per epoch, before the policy update;
@@ -12,20 +12,20 @@ multiplier ``lam`` (one entry per constraint) that a Lagrangian loss such as
 
 Two controllers are offered:
 
-- :class:`LagrangeMultiplier`: gradient ascent on ``lam * (J_C - d)`` (Adam as in
+- `LagrangeMultiplier`: gradient ascent on ``lam * (J_C - d)`` (Adam as in
   OmniSafe, or the textbook SGD step), clamped to ``[0, upper_bound]``;
-- :class:`PIDLagrangeController`: the PID Lagrangian of Stooke, Achiam and Abbeel (2020).
+- `PIDLagrangeController`: the PID Lagrangian of Stooke, Achiam and Abbeel (2020).
 
 **Epochs without a finished episode.** ``J_C`` is undefined when no episode
 ended (OmniSafe logs NaN there). Every ``update`` accepts, instead of
 ``episode_cost``, the per-step cost rate and the episode length:
 ``update(cost_rate=c, episode_length=T)`` uses ``J_C = c * T``. The helpers
-:func:`estimate_episode_cost` and :class:`EpisodeCostWindow` read finished
+`estimate_episode_cost` and `EpisodeCostWindow` read finished
 episodes from a collected batch (``("next", "episode_cost")`` at done steps,
 written by ``RewardSum(in_keys=["reward", "cost"])``) and fall back to that rate.
 A NaN passed as ``episode_cost`` raises rather than poisoning the multiplier.
 
-**Use in an explicit loop**::
+**Use in an explicit loop**:
 
     window = EpisodeCostWindow(window=100, episode_length=1000)
     controller = LagrangeMultiplier(cost_limit=25.0)
@@ -33,7 +33,7 @@ A NaN passed as ``episode_cost`` raises rather than poisoning the multiplier.
         loss_module.set_multiplier(controller.update(window.update(data)))
         ...  # GAE, minibatch epochs
 
-**Use with** :class:`torchrl.trainers.Trainer`: ``LagrangeHook(controller,
+**Use with** `torchrl.trainers.Trainer`: ``LagrangeHook(controller,
 loss_module, episode_length=1000).register(trainer)``.
 
 References:
@@ -117,7 +117,7 @@ _NO_EPISODE_HINT = (
 class MultiplierController(abc.ABC):
     """The common interface of the multiplier controllers.
 
-    Subclasses implement :meth:`_step` (``J_C`` in, nothing out) and the state
+    Subclasses implement `_step` (``J_C`` in, nothing out) and the state
     methods; this base validates inputs and resolves the no-episode fallback.
 
     Args:
@@ -208,7 +208,7 @@ class MultiplierController(abc.ABC):
 
     @abc.abstractmethod
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        """Restore a state produced by :meth:`state_dict` of a controller of the same shape."""
+        """Restore a state produced by `state_dict` of a controller of the same shape."""
 
     def _load_vector(self, state_dict: dict[str, Any], key: str, shape: tuple[int, ...]) -> torch.Tensor:
         if key not in state_dict:
@@ -231,7 +231,7 @@ class MultiplierController(abc.ABC):
 class LagrangeMultiplier(MultiplierController):
     """Gradient-ascent Lagrange multiplier (PPO-Lagrangian; Ray et al. 2019, OmniSafe).
 
-    Each :meth:`update` takes one optimiser step on the multiplier loss
+    Each `update` takes one optimiser step on the multiplier loss
     ``-sum_i lam_i * (J_Ci - d_i)`` and clamps ``lam`` to ``[0, upper_bound]``.
 
     - ``optimizer="adam"`` (default, OmniSafe's PPOLag): Adam moves ``lam`` by
@@ -336,8 +336,8 @@ class LagrangeMultiplier(MultiplierController):
 class PIDLagrangeController(MultiplierController):
     """PID Lagrangian multiplier (Stooke, Achiam and Abbeel 2020), vector-valued.
 
-    Per :meth:`update`, with ``J_C`` the mean episode cost and ``d`` the limit
-    (elementwise over the ``m`` constraints)::
+    Per `update`, with ``J_C`` the mean episode cost and ``d`` the limit
+    (elementwise over the ``m`` constraints):
 
         delta = J_C - d
         I     = max(0, I + Ki * delta)              # clipped to [0, 1] too when diff_norm
@@ -646,21 +646,21 @@ class EpisodeCostWindow:
 
 
 class LagrangeHook(TrainerHookBase):
-    """Updates a multiplier controller once per collected batch inside a :class:`~torchrl.trainers.Trainer`.
+    """Updates a multiplier controller once per collected batch inside a `Trainer`.
 
     Registered at the ``"batch_process"`` stage (before the optimisation steps
     of that batch), it reads the finished episodes of the batch into an
-    :class:`EpisodeCostWindow`, steps the controller, writes the new ``lam``
+    `EpisodeCostWindow`, steps the controller, writes the new ``lam``
     into the loss (``loss_module.set_multiplier``) and returns the batch
     unchanged. At ``"pre_steps_log"`` it logs ``lagrange_multiplier`` and
     ``episode_cost_estimate`` (suffixed ``_0``, ``_1``, ... when ``m > 1``).
     Its state (controller and window) is saved with the trainer.
 
     Args:
-        controller: a :class:`LagrangeMultiplier`, :class:`PIDLagrangeController`
-            or any :class:`MultiplierController`.
+        controller: a `LagrangeMultiplier`, `PIDLagrangeController`
+            or any `MultiplierController`.
         loss_module: the loss whose multiplier is set, e.g. a
-            :class:`~torchrl_safe.objectives.ClipPPOLagLoss`; anything with a
+            `ClipPPOLagLoss`; anything with a
             ``set_multiplier(lam)`` method. ``None`` to only track ``lam``.
 
     Keyword Args:
@@ -738,7 +738,7 @@ class LagrangeHook(TrainerHookBase):
             self.loss_module.set_multiplier(self.controller.lagrange_multiplier)
 
     def register(self, trainer: Trainer, name: str = "lagrange") -> None:
-        """Registers ``self`` at ``"batch_process"``, :meth:`log` at ``"pre_steps_log"``, and the state."""
+        """Registers ``self`` at ``"batch_process"``, `log` at ``"pre_steps_log"``, and the state."""
         trainer.register_op("batch_process", self)
         trainer.register_op("pre_steps_log", self.log)
         trainer.register_module(name, self)

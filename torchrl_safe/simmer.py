@@ -2,20 +2,20 @@
 
 Simmer (Sootla, Cowen-Rivers, Wang, Bou Ammar, 2022, "Effects of Safety State
 Augmentation on Safe Exploration", NeurIPS) trains on a Sauté MDP
-(:class:`~torchrl_safe.envs.SauteStateAugmentation`) whose budget starts low and
+(`SauteStateAugmentation`) whose budget starts low and
 is raised towards the target during training, by a controller that tracks a
 reference. Two controllers are offered, both PI loops with a low-pass filtered
 error, a windowed integral and back-calculation anti-windup; they differ in what
 they track (see ``docs/algorithms.md``, "Simmer"):
 
-- :class:`SimmerPIController`, the original: the reference ``r_k`` is a schedule
-  (a staircase, :func:`staircase_schedule`), the error is ``r_k - J_C`` and the
+- `SimmerPIController`, the original: the reference ``r_k`` is a schedule
+  (a staircase, `staircase_schedule`), the error is ``r_k - J_C`` and the
   budget is the reference plus a bounded correction, ``b = clip(r_k + u, bounds)``.
-- :class:`OmniSafeSimmerController`, OmniSafe's ``SimmerPIDAgent``: the error is
+- `OmniSafeSimmerController`, OmniSafe's ``SimmerPIDAgent``: the error is
   ``b - J_C`` and the budget moves incrementally, ``b <- clip(b + u, [1e-6, target])``.
 
 One update per epoch, from the mean episode cost ``J_C`` of recently finished
-episodes (raw, undiscounted episode units, the unit of ``cost_limit``)::
+episodes (raw, undiscounted episode units, the unit of ``cost_limit``):
 
     e_f  = polyak * e_f + (1 - polyak) * e           # low-pass filter
     I    = sum of the last `integral_window` e_f      # windowed integral
@@ -24,7 +24,7 @@ episodes (raw, undiscounted episode units, the unit of ``cost_limit``)::
     b    = clip(base + u, budget_low, budget_high)    # base: r_k or the previous b
     u    = b - base                                   # the action actually taken
 
-A training loop applies the budget to the transform between epochs::
+A training loop applies the budget to the transform between epochs:
 
     saute = SauteStateAugmentation(cost_limit=25.0)
     env.append_transform(saute)
@@ -38,8 +38,8 @@ A training loop applies the budget to the transform between epochs::
 The transform keeps z normalised by its ``cost_limit`` (the target) and starts
 episodes at ``z_0 = budget / cost_limit``. Sub-envs already running keep their
 z; the new budget applies from their next reset. With a
-:class:`~torchrl.envs.ParallelEnv`, put the transform on the batched env (in the
-main process), not inside the workers, so that :meth:`apply` reaches it.
+`ParallelEnv`, put the transform on the batched env (in the
+main process), not inside the workers, so that `apply` reaches it.
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ def _check_gain(value: float, name: str) -> float:
 class SimmerController:
     """Common machinery of the Simmer budget controllers (see the module docstring).
 
-    Subclasses define :meth:`_error_and_base`. Budgets are float64 tensors,
+    Subclasses define `_error_and_base`. Budgets are float64 tensors,
     scalar or one per constraint.
 
     Args:
@@ -178,7 +178,7 @@ class SimmerController:
         }
 
     def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
-        """Restore a state written by :meth:`state_dict`."""
+        """Restore a state written by `state_dict`."""
         expected = {"epoch", "budget", "prev_error", "prev_action", "prev_raw_action", "window"}
         missing = expected - set(state_dict)
         if missing:
@@ -229,7 +229,7 @@ class SimmerController:
         return self.budget
 
     def apply(self, transform) -> torch.Tensor:
-        """Set the current budget on a :class:`~torchrl_safe.envs.SauteStateAugmentation` (``transform.set_budget``).
+        """Set the current budget on a `SauteStateAugmentation` (``transform.set_budget``).
 
         Returns the budget applied.
         """
@@ -263,7 +263,7 @@ class SimmerPIController(SimmerController):
 
     Args:
         reference: per-epoch references, a sequence (e.g.
-            :func:`staircase_schedule`) or a callable ``epoch -> reference``.
+            `staircase_schedule`) or a callable ``epoch -> reference``.
         kp: proportional gain. Defaults to 1.
         ki: integral gain. Defaults to 0.
         kaw: anti-windup (back-calculation) gain; needs ``ki > 0``. Defaults to 0.

@@ -1,11 +1,11 @@
 """Batched simulators: N copies of one task stepped together, numpy in and out.
 
-:class:`~torchrl_safe.envs.task_env.SafetyTaskEnv` (the TorchRL env that
-:func:`~torchrl_safe.envs.make_env` returns) talks to an :class:`EnvBatch`.
-The default, :class:`GymEnvBatch`, loops over N gymnasium envs in one process;
+`SafetyTaskEnv` (the TorchRL env that
+`make_env` returns) talks to an `EnvBatch`.
+The default, `GymEnvBatch`, loops over N gymnasium envs in one process;
 a task family may register a faster batch (``TaskSpec.batch_entry_point``).
 
-Why one process and not :class:`~torchrl.envs.ParallelEnv`: a velocity-task step
+Why one process and not `ParallelEnv`: a velocity-task step
 costs about 50 µs of MuJoCo, far less than the inter-process round trip and the
 per-step TensorDict work of a TorchRL env. Stepping N simulators in one Python
 loop and building one TensorDict per batch step amortises TorchRL's overhead

@@ -2,11 +2,11 @@
 
 A constraint cost is a reward-like entry:
 
-- key ``"cost"`` (:data:`COST_KEY`), read as ``("next", "cost")`` in rollouts;
+- key ``"cost"`` (`COST_KEY`), read as ``("next", "cost")`` in rollouts;
 - declared in the env's **reward spec**, beside ``"reward"``;
 - float32, shape ``[*batch, m]`` with ``m`` the number of constraints (1 by default);
-- summed per episode by :class:`torchrl.envs.RewardSum` into ``"episode_cost"``
-  (:data:`EPISODE_COST_KEY`).
+- summed per episode by `torchrl.envs.RewardSum` into ``"episode_cost"``
+  (`EPISODE_COST_KEY`).
 
 Because it is in the reward spec, TorchRL's collectors, replay buffers,
 ``RewardSum`` and value estimators (``GAE(...).set_keys(reward="cost", ...)``)

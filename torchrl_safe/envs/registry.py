@@ -1,11 +1,11 @@
 """The task registry: every task id torchrl_safe knows, and how to build it.
 
-Each task is described by a :class:`TaskSpec`. Registering a task makes it
+Each task is described by a `TaskSpec`. Registering a task makes it
 available in three ways:
 
 - as a gymnasium id ``torchrl_safe/<id>`` (a standard 5-tuple env whose
   ``info["cost"]`` carries the step cost);
-- through :func:`torchrl_safe.envs.make_env`, which accepts the bare id or the
+- through `torchrl_safe.envs.make_env`, which accepts the bare id or the
   prefixed one and returns a TorchRL env with the ``"cost"`` key;
 - in ``torchrl-safe envs``.
 
@@ -45,7 +45,7 @@ class TaskSpec:
         kwargs: default keyword arguments passed to ``entry_point``.
         batch_entry_point: optional callable ``(num_envs, **kwargs) -> EnvBatch``
             giving a faster batched simulator than looping over
-            ``entry_point`` envs; see :class:`torchrl_safe.envs.batch.EnvBatch`.
+            ``entry_point`` envs; see `torchrl_safe.envs.batch.EnvBatch`.
         description: one line for ``torchrl-safe envs``.
     """
 
@@ -89,7 +89,7 @@ def task_ids(family: str | None = None) -> list[str]:
 
 
 def resolve_task(env_id: str) -> TaskSpec:
-    """Return the :class:`TaskSpec` of ``env_id`` (bare or ``torchrl_safe/``-prefixed).
+    """Return the `TaskSpec` of ``env_id`` (bare or ``torchrl_safe/``-prefixed).
 
     Raises:
         ValueError: for an unknown id, listing the closest registered ids.

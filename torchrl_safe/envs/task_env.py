@@ -1,7 +1,7 @@
 """The TorchRL env over a batch of simulators of one registered task.
 
-:class:`SafetyTaskEnv` is what :func:`torchrl_safe.envs.make_env` wraps in its
-transforms. It follows the cost convention of :mod:`torchrl_safe.envs.cost_spec`:
+`SafetyTaskEnv` is what `torchrl_safe.envs.make_env` wraps in its
+transforms. It follows the cost convention of `torchrl_safe.envs.cost_spec`:
 ``"cost"`` sits in the reward spec beside ``"reward"``, float32, shape
 ``[*batch, m]``.
 
@@ -39,12 +39,12 @@ class SafetyTaskEnv(EnvBase):
             (``batch_size=[]``); ``N > 1`` gives ``batch_size=[N]``.
         device: device of the output tensors.
         max_episode_steps: time limit; defaults to the task's (1000).
-        num_workers: processes stepping the simulators (:class:`~torchrl_safe.envs.process_batch.ProcessEnvBatch`);
+        num_workers: processes stepping the simulators (`ProcessEnvBatch`);
             ``1`` (default) steps them in this process.
         **task_kwargs: passed to the task's entry point (e.g. ``velocity_threshold``).
 
     Each sub-env keeps its own episode: a ``"_reset"`` mask resets only the
-    sub-envs it marks, and seeds set by :meth:`set_seed` (``seed + i`` for
+    sub-envs it marks, and seeds set by `set_seed` (``seed + i`` for
     sub-env ``i``) apply to their next reset. Observations are float32.
     """
 

@@ -1,14 +1,14 @@
 """Constrained losses: PPO-Lagrangian and the cost value estimator.
 
-- :class:`ClipPPOLagLoss`: clipped PPO with a cost critic and Lagrange multipliers.
-- :func:`make_cost_value_estimator` / :class:`CostValueEstimator`: GAE (or any
+- `ClipPPOLagLoss`: clipped PPO with a cost critic and Lagrange multipliers.
+- `make_cost_value_estimator` / `CostValueEstimator`: GAE (or any
   TorchRL value estimator) on the cost, for ``m >= 1`` constraints.
-- :class:`CELUPenaltyLoss` / :class:`P3OLoss`: the penalty methods IP3O (CELU) and P3O (ReLU).
+- `CELUPenaltyLoss` / `P3OLoss`: the penalty methods IP3O (CELU) and P3O (ReLU).
 
-- :class:`NaturalGradientStep`, :func:`conjugate_gradient`: the TRPO step (trust_region).
-- :class:`CPOStep`, :func:`cpo_direction`: Constrained Policy Optimization (cpo).
+- `NaturalGradientStep`, `conjugate_gradient`: the TRPO step (trust_region).
+- `CPOStep`, `cpo_direction`: Constrained Policy Optimization (cpo).
 
-The multiplier controllers live in :mod:`torchrl_safe.lagrange`.
+The multiplier controllers live in `torchrl_safe.lagrange`.
 """
 
 from .cost_value import CostValueEstimator, make_cost_value_estimator

@@ -1,7 +1,7 @@
 """Value estimation for the cost: GAE (or any TorchRL estimator) on ``("next", "cost")``.
 
-The cost is reward-like (see :mod:`torchrl_safe.envs.cost_spec`), so TorchRL's
-value estimators apply to it once their keys point at the cost entries::
+The cost is reward-like (see `torchrl_safe.envs.cost_spec`), so TorchRL's
+value estimators apply to it once their keys point at the cost entries:
 
     GAE(...).set_keys(reward="cost", value="cost_value",
                       advantage="cost_advantage", value_target="cost_value_target")
@@ -9,11 +9,11 @@ value estimators apply to it once their keys point at the cost entries::
 Two details are handled here:
 
 - the estimator is built from TorchRL's value-estimator registry, the same
-  one :meth:`~torchrl.objectives.LossModule.make_value_estimator` uses, so the
+  one `make_value_estimator` uses, so the
   cost estimator has the same type and defaults as the reward one;
 - with ``m > 1`` constraints the cost and the cost critic output are
   ``[*batch, T, m]`` while done flags stay ``[*batch, T, 1]``; TorchRL's
-  estimators need equal shapes, so :class:`CostValueEstimator` broadcasts the
+  estimators need equal shapes, so `CostValueEstimator` broadcasts the
   flags to ``m`` columns (on a shallow copy; the input flags are untouched).
 """
 
@@ -48,7 +48,7 @@ class CostValueEstimator(nn.Module):
     broadcast to the ``m`` cost columns when needed.
 
     Args:
-        estimator: a TorchRL value estimator (e.g. :class:`~torchrl.objectives.value.GAE`)
+        estimator: a TorchRL value estimator (e.g. `GAE`)
             whose ``reward`` key is the cost (relative to ``"next"``) and whose
             ``value`` key is an out_key of the cost critic.
 
@@ -168,7 +168,7 @@ def make_cost_value_estimator(
 
     Args:
         cost_critic: the cost critic; ``cost_value_key`` must be one of its out_keys.
-        value_type: the estimator (a :class:`~torchrl.objectives.ValueEstimators`
+        value_type: the estimator (a `ValueEstimators`
             member or its string alias). Defaults to GAE.
 
     Keyword Args:
@@ -183,7 +183,7 @@ def make_cost_value_estimator(
             defaults are the registry's (GAE: ``gamma=0.99``, ``lmbda=0.95``).
 
     Returns:
-        a :class:`CostValueEstimator`.
+        a `CostValueEstimator`.
     """
     if isinstance(cost_key, tuple) and cost_key and cost_key[0] == "next":
         raise ValueError(

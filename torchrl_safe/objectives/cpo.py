@@ -1,6 +1,6 @@
 """Constrained Policy Optimization (Achiam et al. 2017): the CPO step and its cases.
 
-Each epoch CPO solves, around ``theta_old``, the linear-quadratic problem::
+Each epoch CPO solves, around ``theta_old``, the linear-quadratic problem:
 
     max_x  g^T x   subject to   c + b^T x <= 0,   1/2 x^T H x <= delta
 
@@ -9,18 +9,16 @@ gradient of the cost surrogate ``mean(r A_C)``, ``c = J_C - d`` (the mean
 episode cost minus the limit, in raw episode units as in OmniSafe) and ``H``
 the Fisher matrix. With ``x = H^-1 g``, ``p = H^-1 b`` (conjugate gradient),
 ``q = g^T H^-1 g``, ``r = g^T H^-1 b``, ``s = b^T H^-1 b``,
-``A = q - r^2 / s`` and ``B = 2 delta - c^2 / s``, :func:`cpo_direction` takes
+``A = q - r^2 / s`` and ``B = 2 delta - c^2 / s``, `cpo_direction` takes
 one of five cases, numbered as OmniSafe logs them (``Misc/OptimCase``):
 
-====  ============================  ==============================================
-case  condition                     step
-====  ============================  ==============================================
-4     ``b ~ 0`` and ``c < 0``       TRPO step ``sqrt(2 delta / q) x``
-3     ``c < 0`` and ``B < 0``       TRPO step: the whole trust region is feasible
-2     ``c < 0`` and ``B >= 0``      dual solution ``(x - nu* p) / lam*``
-1     ``c >= 0`` and ``B >= 0``     dual solution (recovery inside the trust region)
-0     ``c >= 0`` and ``B < 0``      infeasible recovery ``-sqrt(2 delta / s) p``
-====  ============================  ==============================================
+| case | condition | step |
+|---|---|---|
+| 4 | ``b ~ 0`` and ``c < 0`` | TRPO step ``sqrt(2 delta / q) x`` |
+| 3 | ``c < 0`` and ``B < 0`` | TRPO step: the whole trust region is feasible |
+| 2 | ``c < 0`` and ``B >= 0`` | dual solution ``(x - nu* p) / lam*`` |
+| 1 | ``c >= 0`` and ``B >= 0`` | dual solution (recovery inside the trust region) |
+| 0 | ``c >= 0`` and ``B < 0`` | infeasible recovery ``-sqrt(2 delta / s) p`` |
 
 The dual of the problem is ``max_{lam, nu >= 0} -(q - 2 nu r + nu^2 s) / (2 lam)
 + nu c - lam delta``; for a given ``lam`` the best ``nu`` is
@@ -31,15 +29,15 @@ where it is ``f_b(lam) = -(q / lam + 2 delta lam) / 2``. Each is maximised by
 its stationary point ``sqrt(A / B)`` or ``sqrt(q / (2 delta))`` projected onto
 its interval, and ``lam*`` is the better of the two.
 
-.. note::
-   These are the formulas for *maximising* ``g^T x`` with ``g`` the reward
-   gradient, as written in the paper's main text. The paper's appendix (and the
-   reference code) minimise with ``g`` the gradient of the loss, which flips
-   the sign of ``r``: ``nu* = (lam c - r)_+ / s`` and ``- r c / s`` there.
-   OmniSafe's ``cpo.py`` takes ``g`` as the reward gradient but keeps the
-   appendix's signs of ``r``; its dual step therefore differs from the exact
-   solution whenever ``r != 0``. The tests check :func:`cpo_direction` against
-   a geometric solution of the problem in every case.
+!!! note
+    These are the formulas for *maximising* ``g^T x`` with ``g`` the reward
+    gradient, as written in the paper's main text. The paper's appendix (and the
+    reference code) minimise with ``g`` the gradient of the loss, which flips
+    the sign of ``r``: ``nu* = (lam c - r)_+ / s`` and ``- r c / s`` there.
+    OmniSafe's ``cpo.py`` takes ``g`` as the reward gradient but keeps the
+    appendix's signs of ``r``; its dual step therefore differs from the exact
+    solution whenever ``r != 0``. The tests check `cpo_direction` against
+    a geometric solution of the problem in every case.
 
 The step is then searched by backtracking (ratio 0.8, 20 trials as OmniSafe),
 accepting ``mean KL <= delta``, a cost-surrogate change ``<= max(0, -c)``, and,
@@ -75,11 +73,11 @@ CPO_CASES = {
 
 @dataclass
 class CPOSolution:
-    """The solution of CPO's linear-quadratic problem (see :func:`cpo_direction`).
+    """The solution of CPO's linear-quadratic problem (see `cpo_direction`).
 
     Attributes:
         direction: the full step ``x*`` (before the line search).
-        case: the case taken, ``0..4`` (:data:`CPO_CASES`).
+        case: the case taken, ``0..4`` (`CPO_CASES`).
         lam: the dual variable of the trust region, ``lam*`` (``0`` in case 0).
         nu: the dual variable of the cost constraint, ``nu*``.
         A: ``q - r^2 / s`` (``0`` in case 4).
@@ -128,7 +126,7 @@ def cpo_direction(
         eps: guards the divisions by ``s`` and ``lam``.
 
     Returns:
-        A :class:`CPOSolution`.
+        A `CPOSolution`.
 
     Examples:
         >>> import torch
@@ -190,24 +188,24 @@ def cpo_direction(
 
 
 class CPOStep(NaturalGradientStep):
-    """One CPO step on a policy module (Achiam et al. 2017), on :class:`NaturalGradientStep`'s machinery.
+    """One CPO step on a policy module (Achiam et al. 2017), on `NaturalGradientStep`'s machinery.
 
-    :meth:`step` takes the reward and cost advantages of an on-policy batch and
+    `step` takes the reward and cost advantages of an on-policy batch and
     ``c = J_C - d``; it computes ``g`` and ``b`` (gradients of the reward and
     cost surrogates), ``x = H^-1 g`` and ``p = H^-1 b`` by conjugate gradient
-    on damped Fisher-vector products, the step of :func:`cpo_direction`, and
+    on damped Fisher-vector products, the step of `cpo_direction`, and
     searches it by backtracking. A trial is accepted when the mean KL ``<=
     target_kl``, the cost surrogate rises by at most ``max(0, -c)``, and, in the
     cases 2 to 4, the reward surrogate improves; with no trial accepted the
     parameters are restored. Single constraint (``m = 1``).
 
     Args:
-        policy: as for :class:`NaturalGradientStep`.
+        policy: as for `NaturalGradientStep`.
 
     Keyword Args:
         backtrack_steps (int): the line search's trials. Defaults to ``20`` (OmniSafe's CPO).
         cost_grad_tol (float): case 4 when ``b^T b <=`` this and ``c < 0``. Defaults to ``1e-6``.
-        **kwargs: the other keyword arguments of :class:`NaturalGradientStep`
+        **kwargs: the other keyword arguments of `NaturalGradientStep`
             (``target_kl`` 0.01, ``cg_iters`` 15, ``cg_damping`` 0.1, ``backtrack_ratio`` 0.8, ...).
 
     Examples:
@@ -239,7 +237,7 @@ class CPOStep(NaturalGradientStep):
         cost_advantage: torch.Tensor,
         constraint_violation: float,
     ) -> dict[str, float]:
-        """One CPO step; returns the metrics of :meth:`NaturalGradientStep.step` plus ``cpo_case``,
+        """One CPO step; returns the metrics of `NaturalGradientStep.step` plus ``cpo_case``,
         ``cpo_lambda``, ``cpo_nu``, ``cpo_A``, ``cpo_B``, ``cpo_q``, ``cpo_r``, ``cpo_s``,
         ``constraint_violation`` (``c``) and ``cost_surrogate_change``.
 

@@ -1,7 +1,7 @@
 """Penalty methods: the CELU penalty of IP3O and its ReLU form, P3O.
 
 Both add a penalty on the cost surrogate to the clipped PPO reward loss, with no
-Lagrange multiplier to learn (docs: algorithms, "P3O and IP3O")::
+Lagrange multiplier to learn (docs: algorithms, "P3O and IP3O"):
 
     L = L_CLIP_R + eta * sum_i f(L_Ci),    L_Ci = mean(r * A_Ci) + (J_Ci - d_i)
 
@@ -9,10 +9,10 @@ Lagrange multiplier to learn (docs: algorithms, "P3O and IP3O")::
 - IP3O (Hazra, Dasgupta, Dey 2025): ``f = CELU(., alpha)``: below the limit a small
   negative "incentive" (bounded by ``-alpha``) still pulls the policy away from the boundary.
 
-One class, :class:`CELUPenaltyLoss`, implements both (``penalty="celu"`` or
-``"relu"``); :class:`P3OLoss` is the ReLU form under P3O's name and argument
+One class, `CELUPenaltyLoss`, implements both (``penalty="celu"`` or
+``"relu"``); `P3OLoss` is the ReLU form under P3O's name and argument
 (``kappa``). The cost critic, the cost GAE and the keys are those of
-:class:`~torchrl_safe.objectives.ClipPPOLagLoss`, which these losses extend.
+`ClipPPOLagLoss`, which these losses extend.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ __all__ = ["CELUPenaltyLoss", "P3OLoss", "celu_penalty", "DEFAULT_CELU_ALPHA"]
 _PENALTIES = ("celu", "relu")
 
 #: The default CELU scale ``alpha``, in the units of ``L_C`` (raw episode cost
-#: with the default settings). See :class:`CELUPenaltyLoss` for the reasoning.
+#: with the default settings). See `CELUPenaltyLoss` for the reasoning.
 DEFAULT_CELU_ALPHA = 5.0
 
 # Arguments of ClipPPOLagLoss that have no meaning without a Lagrange multiplier.
@@ -81,7 +81,7 @@ def celu_penalty(
 class CELUPenaltyLoss(ClipPPOLagLoss):
     """IP3O's CELU-penalised PPO loss (and P3O's ReLU form), with a cost critic.
 
-    Minimises, for ``m`` constraints ``J_Ci <= d_i``::
+    Minimises, for ``m`` constraints ``J_Ci <= d_i``:
 
         L = L_CLIP_R + eta * sum_i f(L_Ci)
 
@@ -102,7 +102,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     for discounted returns; the IP3O release (an OmniSafe plug-in, as OmniSafe's
     P3O) drops the factor, uses the unclipped ratio and raw episode units: the
     defaults here. ``gamma`` is the cost value estimator's (set with
-    :meth:`make_value_estimator`).
+    `make_value_estimator`).
 
     Where P3O's ReLU gives no gradient while a constraint holds (``L_Ci < 0``),
     the CELU's slope is ``exp(L_Ci / alpha) > 0``: an incentive that decays over a
@@ -111,15 +111,15 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     gradient once it is smaller than ``h`` (for ``L_Ci < alpha log h``).
 
     **The episode cost** ``J_C`` (``[m]``, in the units of the limits) reaches the
-    loss only through :meth:`set_episode_cost`, which writes the buffer
+    loss only through `set_episode_cost`, which writes the buffer
     ``episode_cost``; call it once per epoch, before the policy update (the
     recipe passes the mean cost of the last finished episodes, OmniSafe's
     ``EpCost``). It is a constant of the loss: no gradient flows through it.
-    :meth:`forward` raises until it has been set. The Lagrange multiplier of
-    :class:`~torchrl_safe.objectives.ClipPPOLagLoss` is not used and stays 0.
+    `forward` raises until it has been set. The Lagrange multiplier of
+    `ClipPPOLagLoss` is not used and stays 0.
 
-    **Advantages.** As in :class:`~torchrl_safe.objectives.ClipPPOLagLoss`:
-    computed before ``ReplayBuffer.extend`` with :meth:`compute_advantage`
+    **Advantages.** As in `ClipPPOLagLoss`:
+    computed before ``ReplayBuffer.extend`` with `compute_advantage`
     (``forward`` refuses to estimate them on a shuffled minibatch);
     ``normalize_advantage=True`` standardises ``A_R`` (off by default, as in
     ``ClipPPOLoss``; OmniSafe turns it on) and ``cost_advantage_normalization``
@@ -127,9 +127,9 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     training recipe normalises once per epoch instead and turns both off. The
     means over the batch respect the loss's validity masks.
 
-    **Keys** and the critics' losses are those of :class:`~torchrl_safe.objectives.ClipPPOLagLoss`
+    **Keys** and the critics' losses are those of `ClipPPOLagLoss`
     (``cost``, ``cost_value``, ``cost_advantage``, ``cost_value_target`` and
-    ``ClipPPOLoss``'s), configurable with :meth:`set_keys`.
+    ``ClipPPOLoss``'s), configurable with `set_keys`.
 
     **Outputs.** ``loss_objective`` (``L_CLIP_R``), ``loss_penalty``
     (``eta * sum_i f(L_Ci)``), ``loss_critic`` (both critics; the cost critic's
@@ -142,7 +142,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     ``ESS``, ``max_ratio``, ``mean_ratio``, ``explained_variance``,
     ``cost_explained_variance``.
 
-    **The default alpha** (:data:`DEFAULT_CELU_ALPHA`, 5.0). Neither paper nor
+    **The default alpha** (`DEFAULT_CELU_ALPHA`, 5.0). Neither paper nor
     release gives one (the release reads an ``alpha`` its configuration does not
     define). ``alpha`` is a length in the units of ``L_C``, with the defaults raw
     episode cost: the incentive's slope is ``exp(L_C / alpha)``, so it decays by
@@ -169,7 +169,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
             ``cost_limit`` (1 for a float, which is then used for every constraint).
         penalty (str): ``"celu"`` (IP3O, default) or ``"relu"`` (P3O).
         alpha (float): the CELU scale, ``> 0``, in the units of ``L_C``. Defaults
-            to :data:`DEFAULT_CELU_ALPHA` (see above). Unused by ``"relu"``.
+            to `DEFAULT_CELU_ALPHA` (see above). Unused by ``"relu"``.
         eta (float): the penalty weight (IP3O's ``eta``, P3O's ``kappa``), ``> 0``.
             Defaults to ``20.0`` (both releases).
         clip_cost_ratio (bool): the P3O paper's pessimistic clipped cost
@@ -181,7 +181,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
             ``max(CELU, -alpha (1 - h))``, ``0 < h < min(alpha, 1)`` (the
             paper's ``h < alpha``, and ``h < 1`` so that the cut lies below 0).
             CELU only. Defaults to ``None`` (no cut).
-        **kwargs: the other keyword arguments of :class:`~torchrl_safe.objectives.ClipPPOLagLoss`
+        **kwargs: the other keyword arguments of `ClipPPOLagLoss`
             (``normalize_advantage``, ``cost_advantage_normalization``,
             ``cost_critic_coeff``, ``clip_epsilon``, ``entropy_coeff``,
             ``loss_critic_type``, ``clip_value``, ``functional``, ...), except
@@ -322,7 +322,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
         Call it once per epoch, before the policy update, with the current
         policy's expected episode cost in the units of ``cost_limit`` (e.g. the
         mean cost of the last 100 finished episodes). The buffer is updated in
-        place and saved in :meth:`state_dict`.
+        place and saved in `state_dict`.
 
         Raises:
             ValueError: a wrong shape or a non-finite entry.
@@ -372,7 +372,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     # ------------------------------------------------------------------ loss terms
 
     def penalty_function(self, x: torch.Tensor) -> torch.Tensor:
-        """``f(x)``: ReLU, or CELU with ``alpha`` (and the cut, if any); see :func:`celu_penalty`."""
+        """``f(x)``: ReLU, or CELU with ``alpha`` (and the cut, if any); see `celu_penalty`."""
         return celu_penalty(x, self.penalty, self.alpha, self.cut_h)
 
     def penalty_slope(self, x: torch.Tensor) -> torch.Tensor:
@@ -431,7 +431,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
 
 
 class P3OLoss(CELUPenaltyLoss):
-    """P3O (Zhang et al. 2022): :class:`CELUPenaltyLoss` with the ReLU penalty, under P3O's names.
+    """P3O (Zhang et al. 2022): `CELUPenaltyLoss` with the ReLU penalty, under P3O's names.
 
     ``L = L_CLIP_R + kappa * sum_i max(0, L_Ci)``: the same implementation as
     ``CELUPenaltyLoss(..., penalty="relu", eta=kappa)``. While a constraint
@@ -444,7 +444,7 @@ class P3OLoss(CELUPenaltyLoss):
 
     Keyword Args:
         kappa (float): the penalty weight, finite and ``> 0``. Defaults to ``20.0`` (P3O, OmniSafe).
-        **kwargs: the keyword arguments of :class:`CELUPenaltyLoss` other than
+        **kwargs: the keyword arguments of `CELUPenaltyLoss` other than
             ``penalty``, ``alpha``, ``eta`` and ``cut_h`` (``cost_limit``,
             ``clip_cost_ratio``, ``horizon_factor``, ...).
 

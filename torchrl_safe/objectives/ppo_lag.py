@@ -132,14 +132,14 @@ class ClipPPOLagLoss(ClipPPOLoss):
     PID-controlled ``lam``: Stooke et al. 2020). It adds a cost critic ``V_C``
     trained on its own value target, and reads the multipliers ``lam`` (shape
     ``[m]``) from the buffer ``lagrange_multiplier``, which a controller writes
-    once per epoch (:mod:`torchrl_safe.lagrange`), e.g.
+    once per epoch (`torchrl_safe.lagrange`), e.g.
     ``loss.set_multiplier(controller.update(J_C))``.
 
     **Policy objective.** With ``r`` the importance ratio, ``clip(r)`` its clip
     to ``[1 - eps, 1 + eps]``, ``A_R`` the reward advantage (``[*B, 1]``) and
     ``A_C`` the cost advantages (``[*B, m]``), after normalisation
     (``normalize_advantage``: ``A_R`` standardised; ``cost_advantage_normalization``:
-    ``A_C`` mean-centred per constraint; both over the loss input, as OmniSafe)::
+    ``A_C`` mean-centred per constraint; both over the loss input, as OmniSafe):
 
         combine(x_R, x_C) = (x_R - sum_i lam_i x_Ci) / (1 + sum_i lam_i)    # "sum" (default)
                           =  x_R - sum_i lam_i x_Ci                          # "none"
@@ -151,10 +151,10 @@ class ClipPPOLagLoss(ClipPPOLoss):
                                                                      max(r A_C, clip(r) A_C)))
 
     ``penalty_normalization`` picks ``combine``; ``cost_surrogate`` picks the
-    form. The critics use the critic loss of :class:`~torchrl.objectives.ClipPPOLoss`
+    form. The critics use the critic loss of `ClipPPOLoss`
     (``loss_critic_type``, ``clip_value``) on their own targets.
 
-    **Keys** (all configurable with :meth:`set_keys`): those of ``ClipPPOLoss``
+    **Keys** (all configurable with `set_keys`): those of ``ClipPPOLoss``
     plus ``cost`` (``"cost"``, read as ``("next", "cost")``, ``[*B, m]``),
     ``cost_value`` (``"cost_value"``, an out_key of the cost critic),
     ``cost_advantage`` (``"cost_advantage"``) and ``cost_value_target``
@@ -162,8 +162,8 @@ class ClipPPOLagLoss(ClipPPOLoss):
 
     **Advantages.** Compute both advantages once per collected batch, *before*
     splitting it into minibatches (``ReplayBuffer.extend``), with
-    :meth:`compute_advantage` (reward and cost GAE). If an advantage is missing,
-    :meth:`forward` estimates it, as ``ClipPPOLoss`` does, but only on
+    `compute_advantage` (reward and cost GAE). If an advantage is missing,
+    `forward` estimates it, as ``ClipPPOLoss`` does, but only on
     trajectory-shaped data (``[*B, T]`` in time order, see
     `trajectory_break`); on anything else (a shuffled minibatch, where GAE
     would mix unrelated steps) it raises ``ValueError`` naming
@@ -214,7 +214,7 @@ class ClipPPOLagLoss(ClipPPOLoss):
             ``critic_norm_coef``, 0.001 in its PPO-family configs; the recipes use that).
             Defaults to ``0.0`` (off, as in ``ClipPPOLoss``).
         clip_epsilon (float): the PPO clip. Defaults to ``0.2``.
-        **kwargs: the other keyword arguments of :class:`~torchrl.objectives.ClipPPOLoss`
+        **kwargs: the other keyword arguments of `ClipPPOLoss`
             (``entropy_bonus``, ``entropy_coeff`` (OmniSafe uses ``0.0``),
             ``critic_coeff``, ``loss_critic_type`` (OmniSafe: ``"l2"``),
             ``separate_losses``, ``reduction``, ``clip_value``, ``functional``,
@@ -476,12 +476,12 @@ class ClipPPOLagLoss(ClipPPOLoss):
 
         Both come from TorchRL's value-estimator registry (GAE by default, with
         its defaults ``gamma=0.99``, ``lmbda=0.95``). The cost one reads the cost
-        keys (see :meth:`set_keys`) and the cost critic.
+        keys (see `set_keys`) and the cost critic.
 
         Args:
-            value_type: a :class:`~torchrl.objectives.ValueEstimators` member or
+            value_type: a `ValueEstimators` member or
                 alias. An estimator instance is accepted for the reward only;
-                then set :attr:`cost_value_estimator` yourself.
+                then set `cost_value_estimator` yourself.
             **hyperparams: the estimators' arguments (``gamma``, ``lmbda``, ...).
         """
         super().make_value_estimator(value_type, **hyperparams)
@@ -530,7 +530,7 @@ class ClipPPOLagLoss(ClipPPOLoss):
     def compute_advantage(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Writes the reward and cost advantages and value targets into ``tensordict`` (in place).
 
-        Runs :attr:`value_estimator` and :attr:`cost_value_estimator` without
+        Runs `value_estimator` and `cost_value_estimator` without
         gradients, on ``[*B, T]`` data from a collector. Call it once per batch,
         before splitting into minibatches.
 
@@ -652,7 +652,7 @@ class ClipPPOLagLoss(ClipPPOLoss):
     def mixed_advantage(self, reward_advantage: torch.Tensor, cost_advantage: torch.Tensor) -> torch.Tensor:
         """The mixed advantage ``combine(A_R, A_C)``, e.g. ``(A_R - lam . A_C) / (1 + sum(lam))``.
 
-        The inputs are used as given (normalise them first, as :meth:`forward` does).
+        The inputs are used as given (normalise them first, as `forward` does).
         """
         return self.combine(reward_advantage, cost_advantage)
 
@@ -668,7 +668,7 @@ class ClipPPOLagLoss(ClipPPOLoss):
 
         The derivative is computed without autograd, for a fused update
         (``torchrl_safe.recipes.updaters.PPOUpdater``), and tested equal to autograd
-        through :meth:`forward`. With ``ratio = exp(w)`` and ``clipped_ratio =
+        through `forward`. With ``ratio = exp(w)`` and ``clipped_ratio =
         exp(clamp(w))``, ``d min(r a, c a) / d w`` is ``a r`` where ``r a <= c a`` and
         0 elsewhere, and ``d max(r a, c a) / d w`` is ``a r`` where ``r a >= c a``:
         the clipped branch carries a gradient only inside the clamp, where it equals

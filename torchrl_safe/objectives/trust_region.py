@@ -4,7 +4,7 @@ TRPO (Schulman et al. 2015) maximises the importance-sampled surrogate
 ``L(theta) = mean(pi_theta(a|s) / pi_old(a|s) * A)`` subject to
 ``mean KL(pi_old || pi_theta) <= delta``. With ``g = grad L`` and ``H`` the
 Fisher matrix of the policy's distribution (the Hessian of the mean KL at
-``theta_old``), one step is::
+``theta_old``), one step is:
 
     x     = H^-1 g                      # conjugate gradient on Fisher-vector products
     step  = sqrt(2 delta / (x^T H x)) x
@@ -12,21 +12,21 @@ Fisher matrix of the policy's distribution (the Hessian of the mean KL at
 
 and the parameters stay at ``theta_old`` when no ``j < backtrack_steps`` is accepted.
 
-The pieces are separate so that CPO (:mod:`torchrl_safe.objectives.cpo`) and
+The pieces are separate so that CPO (`torchrl_safe.objectives.cpo`) and
 other second-order methods reuse them:
 
-- :func:`conjugate_gradient`: solve ``H x = b`` from matrix-vector products;
-- :class:`NaturalGradientStep`: a policy module seen as a function of one flat
-  parameter vector (:func:`torch.func.functional_call`), with
-  :meth:`~NaturalGradientStep.fisher_vector_product` (the Hessian of the mean
-  KL as ``J^T M J`` with :func:`torch.func.jvp` / :func:`torch.func.vjp`, plus
-  damping), :meth:`~NaturalGradientStep.surrogate`, :meth:`~NaturalGradientStep.kl`,
-  :meth:`~NaturalGradientStep.line_search` and the whole TRPO
-  :meth:`~NaturalGradientStep.step`.
+- `conjugate_gradient`: solve ``H x = b`` from matrix-vector products;
+- `NaturalGradientStep`: a policy module seen as a function of one flat
+  parameter vector (`torch.func.functional_call`), with
+  `fisher_vector_product` (the Hessian of the mean
+  KL as ``J^T M J`` with `torch.func.jvp` / `torch.func.vjp`, plus
+  damping), `surrogate`, `kl`,
+  `line_search` and the whole TRPO
+  `step`.
 
 Only the actor takes this step. The critics are trained by gradient steps on
-the critic losses of :class:`~torchrl_safe.objectives.ClipPPOLagLoss` (see
-:mod:`torchrl_safe.recipes.trust_region_algorithms`), and TRPO-Lagrangian is
+the critic losses of `ClipPPOLagLoss` (see
+`torchrl_safe.recipes.trust_region_algorithms`), and TRPO-Lagrangian is
 this step on that loss's mixed advantage ``(A_R - lam A_C) / (1 + lam)``.
 
 References:
@@ -100,7 +100,7 @@ def conjugate_gradient(
 def independent_normal(loc: torch.Tensor, scale: torch.Tensor) -> Distribution:
     """The diagonal Gaussian of the recipes' actor (``IndependentNormal``), without argument checks.
 
-    Argument validation is data-dependent control flow, which :mod:`torch.func`
+    Argument validation is data-dependent control flow, which `torch.func`
     transforms cannot trace; the policy's own module guarantees ``scale > 0``.
     """
     return Independent(Normal(loc, scale, validate_args=False), 1, validate_args=False)
@@ -108,7 +108,7 @@ def independent_normal(loc: torch.Tensor, scale: torch.Tensor) -> Distribution:
 
 @dataclass
 class PolicySnapshot:
-    """What one step needs of a batch, taken at ``theta_old`` (see :meth:`NaturalGradientStep.snapshot`).
+    """What one step needs of a batch, taken at ``theta_old`` (see `NaturalGradientStep.snapshot`).
 
     Attributes:
         theta: the flat parameters ``theta_old``.
@@ -133,13 +133,13 @@ class NaturalGradientStep:
     """One TRPO step on a policy module, and the pieces it is made of (TRPO, Schulman et al. 2015).
 
     The policy is a module ``inputs -> distribution parameters`` (for the
-    recipes' actor, the :class:`~torchrl_safe.recipes.models.GaussianHead`
+    recipes' actor, the `GaussianHead`
     writing ``"loc"`` and ``"scale"``); ``distribution_class`` turns those
-    parameters into a :class:`torch.distributions.Distribution` with a
-    registered :func:`~torch.distributions.kl.kl_divergence`. Every function of
-    the parameters is evaluated with :func:`torch.func.functional_call` on one
+    parameters into a `torch.distributions.Distribution` with a
+    registered `kl_divergence`. Every function of
+    the parameters is evaluated with `torch.func.functional_call` on one
     flat vector ``theta``, so gradients, Fisher-vector products and line-search
-    trials never touch the module; only :meth:`load` writes it.
+    trials never touch the module; only `load` writes it.
 
     The batch is on-policy: ``pi_old`` is the policy at the current parameters
     (the ratio is exactly 1 at ``theta_old``), read from the module itself, not
@@ -147,8 +147,8 @@ class NaturalGradientStep:
 
     **The Fisher-vector product** ``(H + cg_damping I) v`` uses the Hessian of
     ``mean KL(pi_old || pi_theta)`` at ``theta_old``, the Fisher information matrix
-    of the policy's distribution, as ``J^T M J`` (see :meth:`fisher_vector_product`):
-    :func:`torch.func.jvp` and :func:`torch.func.vjp` through the policy, the KL's
+    of the policy's distribution, as ``J^T M J`` (see `fisher_vector_product`):
+    `torch.func.jvp` and `torch.func.vjp` through the policy, the KL's
     Hessian taken only in the distribution's parameters.
 
     **The line search** tries ``theta_old + backtrack_ratio^j * step`` for
@@ -158,9 +158,9 @@ class NaturalGradientStep:
     restored to ``theta_old``.
 
     Args:
-        policy: a :class:`~tensordict.nn.TensorDictModule` whose ``module`` maps
+        policy: a `TensorDictModule` whose ``module`` maps
             its ``in_keys`` tensors to the distribution parameters (e.g.
-            ``(loc, scale)``), or such an :class:`~torch.nn.Module` itself (then
+            ``(loc, scale)``), or such an `Module` itself (then
             give ``in_keys``).
 
     Keyword Args:
@@ -170,7 +170,7 @@ class NaturalGradientStep:
         backtrack_ratio (float): the line search's shrink factor, in ``(0, 1)``. Defaults to ``0.8``.
         backtrack_steps (int): the line search's number of trials. Defaults to ``15``.
         distribution_class (callable): ``(*params) -> Distribution``. Defaults to
-            :func:`independent_normal` (the recipes' ``IndependentNormal``).
+            `independent_normal` (the recipes' ``IndependentNormal``).
         in_keys (sequence of NestedKey): the policy's inputs; defaults to the
             module's ``in_keys``, or ``["observation"]`` for a plain module.
         action_key (NestedKey): the key of the actions. Defaults to ``"action"``.
@@ -277,7 +277,7 @@ class NaturalGradientStep:
     # ------------------------------------------------------------------ the step's functions
 
     def snapshot(self, batch: TensorDictBase) -> PolicySnapshot:
-        """Reads a flat batch ``[N]`` at the current parameters ``theta_old`` (see :class:`PolicySnapshot`)."""
+        """Reads a flat batch ``[N]`` at the current parameters ``theta_old`` (see `PolicySnapshot`)."""
         batch = batch.reshape(-1)
         theta = self.parameters_vector()
         inputs = tuple(batch.get(k) for k in self.in_keys)
@@ -321,9 +321,9 @@ class NaturalGradientStep:
         distribution parameters ``u = f(theta)`` vanishes, so the Hessian is exactly
         ``J^T M J`` with ``J`` the Jacobian of ``f`` and ``M`` the Hessian of the KL in
         ``u`` (the distribution's Fisher matrix): each product is one
-        :func:`torch.func.jvp` through the policy (``J v``), one through the gradient
+        `torch.func.jvp` through the policy (``J v``), one through the gradient
         of the KL in ``u`` (``M J v``, elementwise and cheap) and one reverse pass of a
-        :func:`torch.func.vjp` recorded once per step (``J^T M J v``).
+        `torch.func.vjp` recorded once per step (``J^T M J v``).
         """
         old, inputs, theta0, damping = snap.fvp_old_params, snap.fvp_inputs, snap.theta, self.cg_damping
 

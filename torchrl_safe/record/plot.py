@@ -1,7 +1,7 @@
 """Learning curves from run directories: reward, cost (with the limit) and the multiplier.
 
-Reads the CSV logs that :class:`~torchrl_safe.recipes.OnPolicyRun` writes
-through :class:`torchrl.record.loggers.CSVLogger` (``RUN_DIR/train/scalars/<name>.csv``,
+Reads the CSV logs that `OnPolicyRun` writes
+through `torchrl.record.loggers.CSVLogger` (``RUN_DIR/train/scalars/<name>.csv``,
 ``step,value`` rows with the env step) and ``RUN_DIR/config.json``. Several
 runs of the same setting (seeds) are drawn as mean ± standard error.
 

@@ -86,15 +86,15 @@ class CostInfoReader(BaseInfoDictReader):
 class CostTransform(Transform):
     """Adds a constraint cost ``"cost"`` to an env's reward spec, from one of three sources.
 
-    The result follows the cost convention (:mod:`torchrl_safe.envs.cost_spec`):
+    The result follows the cost convention (`torchrl_safe.envs.cost_spec`):
     float32, shape ``[*batch, m]``, in the reward spec, read as
     ``("next", "cost")``. Choose exactly one source by keyword:
 
     - ``from_info="cost"`` (or a list of keys, one constraint each): the
-      gymnasium ``info`` dict of a :class:`~torchrl.envs.GymWrapper` /
-      :class:`~torchrl.envs.GymEnv` base env. A reader is installed on the base
+      gymnasium ``info`` dict of a `GymWrapper` /
+      `GymEnv` base env. A reader is installed on the base
       env, so the transform must sit directly on that env (inside each worker
-      of a :class:`~torchrl.envs.ParallelEnv`).
+      of a `ParallelEnv`).
     - ``fn=callable``: ``fn(transition)`` receives the transition TensorDict
       (root: observation and action at time t; ``"next"``: the step's output)
       and returns a tensor ``[*batch]`` or ``[*batch, m]``; set ``num_costs=m``.
@@ -103,7 +103,7 @@ class CostTransform(Transform):
     - ``from_key="cost"``: an existing entry of the step output, of any dtype
       and shape ``[*batch]``, ``[*batch, 1]`` or ``[*batch, m]`` (e.g. the
       float64 scalar ``"cost"`` that
-      :class:`torchrl.envs.libs.safety_gymnasium.SafetyGymnasiumEnv` puts in the
+      `torchrl.envs.libs.safety_gymnasium.SafetyGymnasiumEnv` puts in the
       observation spec). When it is the output key, it is moved to the reward
       spec and dropped from reset outputs.
 

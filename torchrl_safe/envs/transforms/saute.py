@@ -19,7 +19,7 @@ The definitions (see ``docs/algorithms.md``, "Sauté"):
 
 The transform is stateless in Python: z lives in the TensorDict under
 ``"safety_state"`` (an observation *and* a state entry), so batched envs,
-:class:`~torchrl.envs.ParallelEnv`, partial resets and replay buffers work
+`ParallelEnv`, partial resets and replay buffers work
 without special care.
 """
 
@@ -156,15 +156,15 @@ class SauteStateAugmentation(Transform):
     (costs are unbounded), so the spec's ``rand()`` is not meaningful; its
     ``zero()`` and ``is_in()`` are.
 
-    **Offline use** (replay buffers, :class:`~torchrl.envs.Compose` outside an
-    env): :meth:`forward` takes transitions holding ``safety_state_key`` at t
+    **Offline use** (replay buffers, `Compose` outside an
+    env): `forward` takes transitions holding ``safety_state_key`` at t
     and ``("next", cost_key)``, and writes the three entries above. The reward
     is read from ``("next", raw_reward_key)`` when present (data collected
     through this transform), so relabelling is idempotent. ``forward`` does not
     touch observations (``concat_to`` applies to env steps only).
 
-    **Simmer**: :meth:`set_budget` changes the budget between epochs (see
-    :mod:`torchrl_safe.simmer`): z then starts at ``budget / cost_limit``,
+    **Simmer**: `set_budget` changes the budget between epochs (see
+    `torchrl_safe.simmer`): z then starts at ``budget / cost_limit``,
     so z stays normalised by the target ``cost_limit`` while the episode
     becomes unsafe once its (discount-weighted) cost reaches the budget.
 
@@ -369,7 +369,7 @@ class SauteStateAugmentation(Transform):
     def set_budget(self, budget: float | Sequence[float] | torch.Tensor) -> None:
         """Set the budget (raw episode-cost units) for the next resets: z starts at ``budget / cost_limit``.
 
-        Used by the Simmer schedulers (:mod:`torchrl_safe.simmer`) between epochs.
+        Used by the Simmer schedulers (`torchrl_safe.simmer`) between epochs.
 
         Args:
             budget: a positive number, or one per constraint.
