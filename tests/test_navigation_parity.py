@@ -12,7 +12,10 @@ import pytest
 from test_navigation_replay import PARITY_DIR, SENSOR_TOL, first_box_step, navigation_cases, replay
 
 pytestmark = pytest.mark.skipif(
-    not PARITY_DIR.is_dir(), reason=f"parity recordings not found at {PARITY_DIR}"
+    not PARITY_DIR.is_dir(),
+    reason=(f"parity recordings not found at {PARITY_DIR}: they are trajectories recorded from the original "
+            "Safety-Gymnasium 1.0.0 (format in parity/README.md), kept outside the repository in the shared/ "
+            "folder beside its checkout (../shared/parity from the repository root)"),
 )
 
 CASES = navigation_cases()

@@ -39,7 +39,9 @@ from torchrl_safe.envs.velocity import VELOCITY_THRESHOLDS, SafetyVelocityEnv
 
 PARITY = Path(__file__).resolve().parents[2] / "shared" / "parity"
 if not PARITY.is_dir():
-    pytest.skip(f"no parity recordings at {PARITY}", allow_module_level=True)
+    pytest.skip(f"no parity recordings at {PARITY}: they are trajectories recorded from the original "
+                "Safety-Gymnasium 1.0.0 (format in parity/README.md), kept outside the repository in the shared/ "
+                "folder beside its checkout (../shared/parity from the repository root)", allow_module_level=True)
 
 TOL = 1e-6
 

@@ -105,7 +105,7 @@ def trajectory_break(tensordict: TensorDictBase, obs_keys: Sequence[NestedKey], 
     before, after = _time_slices(tensordict.batch_dims)
     shape = (*tensordict.shape[:-1], n - 1, -1)
     boundary = torch.zeros(tensordict.shape[:-1] + (n - 1,), dtype=torch.bool, device=tensordict.device)
-    for key in dict.fromkeys((*done_keys, "truncated")):
+    for key in dict.fromkeys(done_keys):  # what GAE cuts trajectories at (a "truncated" flag alone is not)
         flag = tensordict.get(_next_key(key), None)
         if flag is not None:
             boundary = boundary | flag[before].reshape(shape).any(-1).to(boundary.device)
