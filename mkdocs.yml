@@ -10,6 +10,7 @@ nav:
       - Add a cost to any TorchRL env: tutorials/add-a-cost.md
       - PPO-Lagrangian in your own TorchRL loop: tutorials/ppo-lagrangian.md
       - PID Lagrangian vs gradient Lagrangian: tutorials/pid-lagrangian.md
+      - The multiplier in TorchRL's Trainer: tutorials/trainer-hook.md
       - Training on SafetyPointGoal1 with TorchRL: tutorials/navigation.md
       - "Almost surely safe: Sauté and Simmer": tutorials/saute-simmer.md
       - "IP3O: incentivising safer actions": tutorials/ip3o.md

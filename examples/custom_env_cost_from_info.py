@@ -6,8 +6,8 @@ A gymnasium env reports its constraint cost the way Safety-Gymnasium does, as ``
 and value estimators treat it like the reward; ``check_env_specs`` checks the result.
 
 The env: a point on a line, driven towards ``x = 1`` (reward: progress), with a hazard band
-``0.4 < x < 0.6`` on the way that costs 1 per step inside it. Crossing the band quickly is the
-safe way; the Lagrange multiplier makes lingering in it expensive.
+``0.4 < x < 0.6`` on the way that costs 1 per step inside it: at full speed the crossing costs
+3 or 4, so the limit of 5 per episode leaves room for little else than a straight run.
 
     python examples/custom_env_cost_from_info.py            # 50k steps
     python examples/custom_env_cost_from_info.py --smoke    # a few seconds
@@ -73,7 +73,7 @@ def parse_args(argv=None):
     parser.add_argument("--frames-per-batch", type=int, default=1_000)
     parser.add_argument("--minibatch-size", type=int, default=64)
     parser.add_argument("--epochs", type=int, default=10)
-    parser.add_argument("--cost-limit", type=float, default=3.0, help="steps in the hazard per episode")
+    parser.add_argument("--cost-limit", type=float, default=5.0, help="steps in the hazard per episode")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--smoke", action="store_true", help="a tiny run, for the test suite")
     args = parser.parse_args(argv)

@@ -671,9 +671,19 @@ class LagrangeHook(TrainerHookBase):
         done_key: the done flag. Defaults to ``("next", "done")``.
         log_pbar: show the multiplier on the trainer's progress bar. Defaults to ``True``.
 
+    **The order of the ``"batch_process"`` ops** (they run in the order registered):
+    this hook, then the advantages (``loss_module.compute_advantage``, on the
+    ``[num_envs, T]`` batch while its steps are in time order), then
+    ``ReplayBufferTrainer.extend``, which flattens the batch into the buffer
+    (its ``sample`` serves the minibatches). The tutorial "The multiplier in
+    TorchRL's Trainer" (docs/tutorials/trainer-hook.md, executed by the tests)
+    and ``examples/pid_lagrangian_trainer.py`` run it.
+
     Examples:
         >>> hook = LagrangeHook(LagrangeMultiplier(25.0), loss_module, episode_length=1000)  # doctest: +SKIP
-        >>> hook.register(trainer)  # doctest: +SKIP
+        >>> hook.register(trainer)                                           # doctest: +SKIP
+        >>> trainer.register_op("batch_process", loss_module.compute_advantage)  # doctest: +SKIP
+        >>> ReplayBufferTrainer(buffer, batch_size=64, flatten_tensordicts=True).register(trainer)  # doctest: +SKIP
     """
 
     def __init__(
