@@ -138,3 +138,21 @@ def test_the_role_check_catches_a_role():
     assert SPHINX.search("see :class:`~torchrl.envs.ParallelEnv`") and SPHINX.search(":meth:`forward`")
     assert not SPHINX.search("see `ParallelEnv` and ``x::y``")
     assert len(_converted_modules()) > 20
+
+
+def test_readme_claim_import_registers_the_gymnasium_ids():
+    """``import torchrl_safe`` alone (in a fresh interpreter) registers every task as ``torchrl_safe/<id>``."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import gymnasium as gym, torchrl_safe\n"
+            "from torchrl_safe.envs import task_ids\n"
+            "ids = [i for i in gym.registry if i.startswith('torchrl_safe/')]\n"
+            "assert sorted(ids) == sorted('torchrl_safe/' + t for t in task_ids()), ids\n"
+            "assert 'torchrl_safe/SafetyPointGoal1-v0' in ids and len(ids) >= 30, len(ids)\n"
+            "gym.make('torchrl_safe/SafetyPointGoal1-v0').reset(seed=0)\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
