@@ -25,7 +25,7 @@ from torchrl.objectives.utils import (
 from ..envs.cost_spec import COST_KEY
 from .cost_value import CostValueEstimator, make_cost_value_estimator
 
-__all__ = ["ClipPPOLagLoss"]
+__all__ = ["ClipPPOLagLoss", "trajectory_break"]
 
 _PENALTY_NORMALIZATIONS = ("sum", "none", "diff")
 _COST_SURROGATES = ("mixed", "pessimistic")
@@ -45,10 +45,10 @@ _MISPLACED_KWARGS = {
 }
 
 
-def _check_kwargs(owner: str, kwargs: dict, extra: tuple[str, ...] = ()) -> None:
+def _check_kwargs(owner: str, kwargs: dict) -> None:
     """Raises ``TypeError`` for a keyword argument that neither ``owner`` nor ``ClipPPOLoss`` takes."""
     for name in kwargs:
-        if name in _PPO_KWARGS or name in extra:
+        if name in _PPO_KWARGS:
             continue
         hint = _MISPLACED_KWARGS.get(name)
         raise TypeError(
@@ -137,9 +137,10 @@ class ClipPPOLagLoss(ClipPPOLoss):
 
     **Policy objective.** With ``r`` the importance ratio, ``clip(r)`` its clip
     to ``[1 - eps, 1 + eps]``, ``A_R`` the reward advantage (``[*B, 1]``) and
-    ``A_C`` the cost advantages (``[*B, m]``), after normalisation
-    (``normalize_advantage``: ``A_R`` standardised; ``cost_advantage_normalization``:
-    ``A_C`` mean-centred per constraint; both over the loss input, as OmniSafe):
+    ``A_C`` the cost advantages (``[*B, m]``), after normalisation over the loss
+    input (``normalize_advantage=True``: ``A_R`` standardised, off by default as in
+    ``ClipPPOLoss``; ``cost_advantage_normalization``: ``A_C`` mean-centred per
+    constraint by default, as OmniSafe):
 
         combine(x_R, x_C) = (x_R - sum_i lam_i x_Ci) / (1 + sum_i lam_i)    # "sum" (default)
                           =  x_R - sum_i lam_i x_Ci                          # "none"
@@ -206,9 +207,10 @@ class ClipPPOLagLoss(ClipPPOLoss):
         cost_critic_coeff (float): weight of the cost critic's loss. Defaults to ``1.0``.
         separate_cost_critic_loss (bool): report the cost critic's loss as
             ``loss_cost_critic`` instead of adding it to ``loss_critic``.
-            Defaults to ``False``. With ``reduction="none"``, ``loss_critic`` is
-            then per sample the reward critic's loss plus the cost critic's
-            summed over the constraints.
+            Defaults to ``False`` (TorchRL's usual sum trains both critics).
+            Unseparated with ``reduction="none"``, ``loss_critic`` is per sample
+            the reward critic's loss plus the cost critic's summed over the
+            constraints.
         critic_l2_coeff (float): adds ``loss_critic_l2 = critic_l2_coeff * sum(theta^2)``
             over both critics' parameters (OmniSafe's ``use_critic_norm`` with
             ``critic_norm_coef``, 0.001 in its PPO-family configs; the recipes use that).
