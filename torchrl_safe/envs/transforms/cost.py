@@ -57,9 +57,26 @@ class CostInfoReader(BaseInfoDictReader):
                     f"CostTransform(from_info=...): info has no key {key!r} at step "
                     f"{self._steps} of the episode; info keys are {sorted(info_dict)}."
                 )
-            values.append(np.asarray(info_dict[key], dtype=np.float64).reshape(self.batch_size))
+            values.append(self._read(key, info_dict[key]))
         tensordict.set(self.out_key, torch.from_numpy(np.stack(values, axis=-1)))
         return tensordict
+
+    def _read(self, key: str, value: Any) -> np.ndarray:
+        """``info[key]`` as float64 of the batch shape (one number per sub-env), or a clear error."""
+        where = f"info[{key!r}] at step {self._steps} of the episode"
+        expected = f"a number per sub-env (batch shape {tuple(self.batch_size)})"
+        if value is None or isinstance(value, (str, bytes)):
+            raise TypeError(f"CostTransform(from_info=...): {where} is {value!r} ({type(value).__name__}); "
+                            f"expected {expected}.")
+        try:
+            array = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise TypeError(f"CostTransform(from_info=...): {where} is {value!r:.60} ({type(value).__name__}), "
+                            f"not a number; expected {expected}.") from err
+        if array.size != self.batch_size.numel():
+            raise ValueError(f"CostTransform(from_info=...): {where} has shape {array.shape} "
+                             f"({array.size} values); expected {expected}.")
+        return array.reshape(self.batch_size)
 
     @property
     def info_spec(self) -> Composite:
@@ -69,15 +86,15 @@ class CostInfoReader(BaseInfoDictReader):
 class CostTransform(Transform):
     """Adds a constraint cost ``"cost"`` to an env's reward spec, from one of three sources.
 
-    The result follows the cost convention (:mod:`torchrl_safe.envs.cost_spec`):
+    The result follows the cost convention (`torchrl_safe.envs.cost_spec`):
     float32, shape ``[*batch, m]``, in the reward spec, read as
     ``("next", "cost")``. Choose exactly one source by keyword:
 
     - ``from_info="cost"`` (or a list of keys, one constraint each): the
-      gymnasium ``info`` dict of a :class:`~torchrl.envs.GymWrapper` /
-      :class:`~torchrl.envs.GymEnv` base env. A reader is installed on the base
+      gymnasium ``info`` dict of a `GymWrapper` /
+      `GymEnv` base env. A reader is installed on the base
       env, so the transform must sit directly on that env (inside each worker
-      of a :class:`~torchrl.envs.ParallelEnv`).
+      of a `ParallelEnv`).
     - ``fn=callable``: ``fn(transition)`` receives the transition TensorDict
       (root: observation and action at time t; ``"next"``: the step's output)
       and returns a tensor ``[*batch]`` or ``[*batch, m]``; set ``num_costs=m``.
@@ -86,7 +103,7 @@ class CostTransform(Transform):
     - ``from_key="cost"``: an existing entry of the step output, of any dtype
       and shape ``[*batch]``, ``[*batch, 1]`` or ``[*batch, m]`` (e.g. the
       float64 scalar ``"cost"`` that
-      :class:`torchrl.envs.libs.safety_gymnasium.SafetyGymnasiumEnv` puts in the
+      `torchrl.envs.libs.safety_gymnasium.SafetyGymnasiumEnv` puts in the
       observation spec). When it is the output key, it is moved to the reward
       spec and dropped from reset outputs.
 

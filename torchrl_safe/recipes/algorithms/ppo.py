@@ -33,12 +33,12 @@ def shared_loss_kwargs(cfg) -> dict[str, Any]:
     Advantages are normalised once per epoch over the whole batch by the loop
     (OmniSafe), so the loss's per-minibatch normalisations are off; the networks
     are called as modules (`functional=False`: no target networks, no parameter
-    swapping per call).
+    swapping per call); the cost critic's loss is logged as its own `loss_cost_critic`.
     """
     return dict(
         clip_epsilon=cfg.clip_epsilon, entropy_coeff=cfg.entropy_coeff, entropy_bonus=cfg.entropy_coeff > 0,
         loss_critic_type="l2", normalize_advantage=False, cost_advantage_normalization="none",
-        functional=False, critic_l2_coeff=cfg.critic_l2_coeff,
+        functional=False, critic_l2_coeff=cfg.critic_l2_coeff, separate_cost_critic_loss=True,
     )
 
 

@@ -89,6 +89,7 @@ class FusedPPOUpdater(PPOUpdater):
             and loss.cost_advantage_normalization == "none"
             and loss.reduction == "mean"
             and loss.loss_critic_type == "l2"
+            and loss.separate_cost_critic_loss  # the two critic terms, as the fused step logs them
         )
 
     @classmethod
