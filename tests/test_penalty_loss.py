@@ -348,9 +348,17 @@ def test_episode_cost_must_be_set_and_finite():
         loss(fixed_batch())
     with pytest.raises(ValueError, match="finite"):
         loss.set_episode_cost([float("nan"), 1.0])
-    loss.set_multiplier(torch.zeros(2))  # the loop's zero multiplier is accepted
-    with pytest.raises(ValueError, match="no Lagrange multiplier"):
-        loss.set_multiplier([0.5, 0.0])
+
+
+
+def test_the_penalty_loss_is_a_sibling_of_the_lagrangian_loss():
+    from torchrl_safe.objectives import ClipPPOLagLoss
+    from torchrl_safe.objectives.ppo_lag import ConstrainedPPOLoss
+
+    loss, _ = make_loss()
+    assert isinstance(loss, ConstrainedPPOLoss) and not isinstance(loss, ClipPPOLagLoss)
+    assert not hasattr(loss, "set_multiplier") and "lagrange_multiplier" not in dict(loss.named_buffers())
+    assert "lagrange_multiplier" not in loss.out_keys
 
 
 def test_horizon_factor_needs_gamma_below_one():

@@ -1,5 +1,6 @@
 """Constrained losses: PPO-Lagrangian and the cost value estimator.
 
+- `ConstrainedPPOLoss`: clipped PPO with a cost critic, the base of the two below;
 - `ClipPPOLagLoss`: clipped PPO with a cost critic and Lagrange multipliers.
 - `make_cost_value_estimator` / `CostValueEstimator`: GAE (or any
   TorchRL value estimator) on the cost, for ``m >= 1`` constraints.
@@ -13,11 +14,11 @@ The multiplier controllers live in `torchrl_safe.lagrange`.
 
 from .cost_value import CostValueEstimator, make_cost_value_estimator
 from .cpo import CPO_CASES, CPOSolution, CPOStep, cpo_direction
-from .ppo_lag import ClipPPOLagLoss
+from .ppo_lag import ClipPPOLagLoss, ConstrainedPPOLoss
 from .trust_region import NaturalGradientStep, conjugate_gradient, independent_normal
 from .penalty import CELUPenaltyLoss, P3OLoss
 
-__all__ = ["ClipPPOLagLoss", "CostValueEstimator", "make_cost_value_estimator"]
+__all__ = ["ConstrainedPPOLoss", "ClipPPOLagLoss", "CostValueEstimator", "make_cost_value_estimator"]
 __all__ += ["NaturalGradientStep", "conjugate_gradient", "independent_normal"]
 __all__ += ["CPO_CASES", "CPOSolution", "CPOStep", "cpo_direction"]
 __all__ += ["CELUPenaltyLoss", "P3OLoss"]

@@ -12,7 +12,8 @@ Lagrange multiplier to learn (docs: algorithms, "P3O and IP3O"):
 One class, `CELUPenaltyLoss`, implements both (``penalty="celu"`` or
 ``"relu"``); `P3OLoss` is the ReLU form under P3O's name and argument
 (``kappa``). The cost critic, the cost GAE and the keys are those of
-`ClipPPOLagLoss`, which these losses extend.
+`ConstrainedPPOLoss`, the base they share with `ClipPPOLagLoss` (their sibling: it
+adds a Lagrange multiplier, these a penalty).
 """
 
 from __future__ import annotations
@@ -24,9 +25,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule, dispatch
 from torch.nn import functional as F
-from torchrl.objectives import ClipPPOLoss
 
-from .ppo_lag import ClipPPOLagLoss
+from .ppo_lag import ConstrainedPPOLoss
 
 __all__ = ["CELUPenaltyLoss", "P3OLoss", "celu_penalty", "DEFAULT_CELU_ALPHA"]
 
@@ -78,7 +78,7 @@ def celu_penalty(
     return out
 
 
-class CELUPenaltyLoss(ClipPPOLagLoss):
+class CELUPenaltyLoss(ConstrainedPPOLoss):
     """IP3O's CELU-penalised PPO loss (and P3O's ReLU form), with a cost critic.
 
     Minimises, for ``m`` constraints ``J_Ci <= d_i``:
@@ -115,8 +115,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     ``episode_cost``; call it once per epoch, before the policy update (the
     recipe passes the mean cost of the last finished episodes, OmniSafe's
     ``EpCost``). It is a constant of the loss: no gradient flows through it.
-    `forward` raises until it has been set. The Lagrange multiplier of
-    `ClipPPOLagLoss` is not used and stays 0.
+    `forward` raises until it has been set. There is no Lagrange multiplier.
 
     **Advantages.** As in `ClipPPOLagLoss`:
     computed before ``ReplayBuffer.extend`` with `compute_advantage`
@@ -181,7 +180,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
             ``max(CELU, -alpha (1 - h))``, ``0 < h < min(alpha, 1)`` (the
             paper's ``h < alpha``, and ``h < 1`` so that the cut lies below 0).
             CELU only. Defaults to ``None`` (no cut).
-        **kwargs: the other keyword arguments of `ClipPPOLagLoss`
+        **kwargs: the other keyword arguments of `ConstrainedPPOLoss` (those of `ClipPPOLagLoss`)
             (``normalize_advantage``, ``cost_advantage_normalization``,
             ``cost_critic_coeff``, ``clip_epsilon``, ``entropy_coeff``,
             ``loss_critic_type``, ``clip_value``, ``functional``, ...), except
@@ -271,7 +270,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
         self.clip_cost_ratio = bool(clip_cost_ratio)
         self.horizon_factor = bool(horizon_factor)
         self.cut_h = None if cut_h is None else float(cut_h)
-        device = self.lagrange_multiplier.device
+        device = self.entropy_coeff.device
         self.register_coeff_buffer("eta", float(eta), device=device)
         self.register_buffer("cost_limit", limit.to(device))
         # NaN until set_episode_cost: forward refuses to run on a J_C nobody gave.
@@ -314,7 +313,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
             raise ValueError(f"cost_limit must be finite numbers >= 0 (costs are >= 0), got {cost_limit!r}.")
         return limit
 
-    # ------------------------------------------------------------------ J_C, the multiplier
+    # ------------------------------------------------------------------ J_C
 
     def set_episode_cost(self, episode_cost: float | Sequence[float] | torch.Tensor) -> None:
         """Writes the episode-cost estimate ``J_C`` (``[m]``, or a float when ``m == 1``) into its buffer.
@@ -340,34 +339,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
         with torch.no_grad():
             buffer.copy_(value.to(buffer.device))
 
-    def set_multiplier(self, lagrange_multiplier) -> None:
-        """Accepts only zeros: a penalty loss has no Lagrange multiplier (it stays 0)."""
-        lam = torch.as_tensor(lagrange_multiplier, dtype=torch.float32)
-        if bool((lam != 0).any()):
-            raise ValueError(f"{type(self).__name__} has no Lagrange multiplier; got {lam.tolist()}. "
-                             "Use set_episode_cost(J_C) to drive the penalty.")
-        super().set_multiplier(lagrange_multiplier)
-
-    @property
-    def out_keys(self):
-        if self._out_keys is None:
-            keys = list(ClipPPOLoss.out_keys.fget(self))
-            keys.append("loss_penalty")
-            if self.separate_cost_critic_loss:
-                keys.append("loss_cost_critic")
-            keys.extend(["cost_surrogate", "penalty", "penalty_slope", "episode_cost"])
-            if self.critic_l2_coeff:
-                keys.append("loss_critic_l2")
-            if self.log_explained_variance:
-                keys.extend(["explained_variance", "cost_explained_variance"])
-            if self.clip_value:
-                keys.append("cost_value_clip_fraction")
-            self._out_keys = keys
-        return self._out_keys
-
-    @out_keys.setter
-    def out_keys(self, values):
-        self._out_keys = values
+    _own_out_keys = ("loss_penalty", "cost_surrogate", "penalty", "penalty_slope", "episode_cost")
 
     # ------------------------------------------------------------------ loss terms
 

@@ -25,7 +25,7 @@ from torchrl.objectives.utils import (
 from ..envs.cost_spec import COST_KEY
 from .cost_value import CostValueEstimator, make_cost_value_estimator
 
-__all__ = ["ClipPPOLagLoss", "trajectory_break"]
+__all__ = ["ConstrainedPPOLoss", "ClipPPOLagLoss", "trajectory_break"]
 
 _PENALTY_NORMALIZATIONS = ("sum", "none", "diff")
 _COST_SURROGATES = ("mixed", "pessimistic")
@@ -123,166 +123,19 @@ def trajectory_break(tensordict: TensorDictBase, obs_keys: Sequence[NestedKey], 
     return None
 
 
-class ClipPPOLagLoss(ClipPPOLoss):
-    """Clipped PPO loss with a cost critic and Lagrange multipliers (PPO-Lagrangian).
+class ConstrainedPPOLoss(ClipPPOLoss):
+    """The clipped PPO loss with a cost critic: what every constrained PPO loss shares.
 
-    A drop-in for `torchrl.objectives.ClipPPOLoss` (Schulman et al. 2017)
-    for constrained MDPs: maximise ``J_R`` subject to ``J_Ci <= d_i``, ``i = 1..m``,
-    through the Lagrangian ``J_R - sum_i lam_i (J_Ci - d_i)`` (Ray et al. 2019;
-    PID-controlled ``lam``: Stooke et al. 2020). It adds a cost critic ``V_C``
-    trained on its own value target, and reads the multipliers ``lam`` (shape
-    ``[m]``) from the buffer ``lagrange_multiplier``, which a controller writes
-    once per epoch (`torchrl_safe.lagrange`), e.g.
-    ``loss.set_multiplier(controller.update(J_C))``.
-
-    **Policy objective.** With ``r`` the importance ratio, ``clip(r)`` its clip
-    to ``[1 - eps, 1 + eps]``, ``A_R`` the reward advantage (``[*B, 1]``) and
-    ``A_C`` the cost advantages (``[*B, m]``), after normalisation over the loss
-    input (``normalize_advantage=True``: ``A_R`` standardised, off by default as in
-    ``ClipPPOLoss``; ``cost_advantage_normalization``: ``A_C`` mean-centred per
-    constraint by default, as OmniSafe):
-
-        combine(x_R, x_C) = (x_R - sum_i lam_i x_Ci) / (1 + sum_i lam_i)    # "sum" (default)
-                          =  x_R - sum_i lam_i x_Ci                          # "none"
-                          = (1 - sum_i lam_i) x_R - sum_i lam_i x_Ci         # "diff"
-
-        "mixed" (default, OmniSafe):  A = combine(A_R, A_C)
-                                      loss_objective = -mean(min(r A, clip(r) A))
-        "pessimistic" (rlpyt PID):    loss_objective = -mean(combine(min(r A_R, clip(r) A_R),
-                                                                     max(r A_C, clip(r) A_C)))
-
-    ``penalty_normalization`` picks ``combine``; ``cost_surrogate`` picks the
-    form. The critics use the critic loss of `ClipPPOLoss`
-    (``loss_critic_type``, ``clip_value``) on their own targets.
-
-    **Keys** (all configurable with `set_keys`): those of ``ClipPPOLoss``
-    plus ``cost`` (``"cost"``, read as ``("next", "cost")``, ``[*B, m]``),
-    ``cost_value`` (``"cost_value"``, an out_key of the cost critic),
-    ``cost_advantage`` (``"cost_advantage"``) and ``cost_value_target``
-    (``"cost_value_target"``).
-
-    **Advantages.** Compute both advantages once per collected batch, *before*
-    splitting it into minibatches (``ReplayBuffer.extend``), with
-    `compute_advantage` (reward and cost GAE). If an advantage is missing,
-    `forward` estimates it, as ``ClipPPOLoss`` does, but only on
-    trajectory-shaped data (``[*B, T]`` in time order, see
-    `trajectory_break`); on anything else (a shuffled minibatch, where GAE
-    would mix unrelated steps) it raises ``ValueError`` naming
-    ``compute_advantage``. This holds for the reward and for the cost: running
-    TorchRL's ``GAE`` for the reward alone before ``extend`` is refused too.
-
-    **Outputs.** ``loss_objective`` (actor), ``loss_critic`` (both critics:
-    the reward critic's loss plus the cost critic's, ``cost_critic_coeff``
-    times its own) and ``loss_entropy`` (actor), which sum to the total loss:
-    TorchRL's usual ``loss_objective + loss_critic + loss_entropy`` trains
-    every network of the loss. With ``separate_cost_critic_loss=True`` the cost
-    critic's loss is reported as its own ``loss_cost_critic`` instead (then sum
-    all ``loss_*`` entries). Plus detached metrics: ``lagrange_multiplier`` (``[m]``),
-    ``cost_surrogate`` (``mean(r * A_C)``, ``[m]``), ``kl_approx``,
-    ``clip_fraction``, ``entropy``, ``ESS``, ``max_ratio``, ``mean_ratio``,
-    ``explained_variance`` and ``cost_explained_variance``.
-
-    Args:
-        actor_network (ProbabilisticTensorDictSequential): the policy.
-        critic_network (TensorDictModule): the reward critic, writing ``"state_value"``.
-        cost_critic_network (TensorDictModule): the cost critic, writing
-            ``"cost_value"`` with ``m`` features.
-
-    Keyword Args:
-        num_constraints (int): ``m``. Defaults to ``1``.
-        lagrange_multiplier_init (float or sequence of m floats): the initial
-            buffer value, ``>= 0``. Defaults to ``0.0`` (a controller overwrites it).
-        penalty_normalization (str): ``"sum"`` (divide by ``1 + sum(lam)``, the
-            default, OmniSafe), ``"none"``, or ``"diff"`` (``(1 - sum(lam)) x_R -
-            lam . x_C``, for a PID controller with ``diff_norm=True``).
-        cost_surrogate (str): ``"mixed"`` (mixed advantage inside the PPO clip,
-            default) or ``"pessimistic"`` (cost surrogate ``max(r A_C, clip(r) A_C)``).
-        normalize_advantage (bool): standardise the reward advantage over the
-            loss input. Defaults to ``False``, as ``ClipPPOLoss``; OmniSafe
-            standardises it (pass ``True``, or normalise once per batch yourself).
-        cost_advantage_normalization (str): ``"center"`` (subtract the mean per
-            constraint, default, OmniSafe), ``"standardize"`` or ``"none"``.
-            Centring keeps the cost advantages' scale and makes ``mean(r A_C)``
-            0 at ``r = 1``.
-        cost_critic_coeff (float): weight of the cost critic's loss. Defaults to ``1.0``.
-        separate_cost_critic_loss (bool): report the cost critic's loss as
-            ``loss_cost_critic`` instead of adding it to ``loss_critic``.
-            Defaults to ``False`` (TorchRL's usual sum trains both critics).
-            Unseparated with ``reduction="none"``, ``loss_critic`` is per sample
-            the reward critic's loss plus the cost critic's summed over the
-            constraints.
-        critic_l2_coeff (float): adds ``loss_critic_l2 = critic_l2_coeff * sum(theta^2)``
-            over both critics' parameters (OmniSafe's ``use_critic_norm`` with
-            ``critic_norm_coef``, 0.001 in its PPO-family configs; the recipes use that).
-            Defaults to ``0.0`` (off, as in ``ClipPPOLoss``).
-        clip_epsilon (float): the PPO clip. Defaults to ``0.2``.
-        **kwargs: the other keyword arguments of `ClipPPOLoss`
-            (``entropy_bonus``, ``entropy_coeff`` (OmniSafe uses ``0.0``),
-            ``critic_coeff``, ``loss_critic_type`` (OmniSafe: ``"l2"``),
-            ``separate_losses``, ``reduction``, ``clip_value``, ``functional``,
-            ``delay_actor``, ``max_importance_ratio``, ``device``,
-            ``normalize_advantage_exclude_dims``, ...). ``advantage_norm`` is not supported.
-
-    Raises:
-        TypeError: a keyword argument neither this loss nor ``ClipPPOLoss`` takes
-            (e.g. ``cost_limit``, which belongs to the multiplier's controller).
-        ValueError: an invalid setting; at run time, a cost, cost critic or
-            cost advantage whose width is not ``num_constraints``, or an
-            advantage to estimate on data that is not trajectory-shaped.
-
-    Examples:
-        >>> import torch
-        >>> from torch import nn
-        >>> from tensordict import TensorDict
-        >>> from torchrl.data import Bounded
-        >>> from torchrl.modules import NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
-        >>> from tensordict.nn import TensorDictModule
-        >>> from torchrl.objectives import ValueEstimators
-        >>> from torchrl_safe.objectives import ClipPPOLagLoss
-        >>> from torchrl_safe.lagrange import LagrangeMultiplier
-        >>> n_obs, n_act, m = 3, 2, 2
-        >>> spec = Bounded(-torch.ones(n_act), torch.ones(n_act), (n_act,))
-        >>> actor = ProbabilisticActor(
-        ...     TensorDictModule(nn.Sequential(nn.Linear(n_obs, 2 * n_act), NormalParamExtractor()),
-        ...                      in_keys=["observation"], out_keys=["loc", "scale"]),
-        ...     in_keys=["loc", "scale"], distribution_class=TanhNormal, spec=spec,
-        ...     return_log_prob=True)
-        >>> critic = ValueOperator(nn.Linear(n_obs, 1), in_keys=["observation"])
-        >>> cost_critic = ValueOperator(nn.Linear(n_obs, m), in_keys=["observation"],
-        ...                             out_keys=["cost_value"])
-        >>> loss = ClipPPOLagLoss(actor, critic, cost_critic, num_constraints=m)
-        >>> loss.make_value_estimator(ValueEstimators.GAE, gamma=0.99, lmbda=0.95)
-        >>> B, T = 4, 8
-        >>> data = TensorDict({
-        ...     "observation": torch.randn(B, T, n_obs),
-        ...     ("next", "observation"): torch.randn(B, T, n_obs),
-        ...     ("next", "reward"): torch.randn(B, T, 1),
-        ...     ("next", "cost"): torch.rand(B, T, m),
-        ...     ("next", "done"): torch.zeros(B, T, 1, dtype=torch.bool),
-        ...     ("next", "terminated"): torch.zeros(B, T, 1, dtype=torch.bool),
-        ... }, [B, T])
-        >>> with torch.no_grad():
-        ...     data = actor(data)  # action and action_log_prob, as a collector writes them
-        >>> data = loss.compute_advantage(data)  # reward and cost GAE
-        >>> controller = LagrangeMultiplier(cost_limit=[25.0, 10.0])
-        >>> loss.set_multiplier(controller.update(torch.tensor([30.0, 5.0])))
-        >>> out = loss(data.reshape(-1))
-        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
-        ['loss_critic', 'loss_entropy', 'loss_objective']
-        >>> out["lagrange_multiplier"]
-        tensor([0.0360, 0.0000])
-        >>> total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]  # TorchRL's sum
-        >>> total.backward()
-        >>> cost_critic.module.weight.grad is not None  # the cost critic trains too
-        True
-
-    References:
-        Schulman, Wolski, Dhariwal, Radford, Klimov (2017), "Proximal Policy
-        Optimization Algorithms", arXiv:1707.06347. Ray, Achiam, Amodei (2019),
-        "Benchmarking Safe Exploration in Deep Reinforcement Learning". Stooke,
-        Achiam, Abbeel (2020), "Responsive Safety in Reinforcement Learning by PID
-        Lagrangian Methods", ICML.
+    The base of `ClipPPOLagLoss` (a Lagrange multiplier) and `CELUPenaltyLoss` (a
+    penalty), which differ only in their policy objective (`forward`). It adds to
+    TorchRL's `ClipPPOLoss` the cost keys, the cost critic `V_C` (`m` outputs) with
+    its own value estimator and target, the cost advantage and its normalisation,
+    the critics' L2 penalty, and the check that advantages are estimated on
+    trajectory-shaped data. Use one of the two subclasses; their docstrings give
+    the arguments.
     """
+
+    _own_out_keys: tuple[str, ...] = ()
 
     @dataclass
     class _AcceptedKeys(ClipPPOLoss._AcceptedKeys):
@@ -320,9 +173,6 @@ class ClipPPOLagLoss(ClipPPOLoss):
         cost_critic_network: TensorDictModule | None = None,
         *,
         num_constraints: int = 1,
-        lagrange_multiplier_init: float | Sequence[float] = 0.0,
-        penalty_normalization: Literal["sum", "none", "diff"] = "sum",
-        cost_surrogate: Literal["mixed", "pessimistic"] = "mixed",
         normalize_advantage: bool = False,
         cost_advantage_normalization: Literal["center", "standardize", "none"] = "center",
         cost_critic_coeff: float = 1.0,
@@ -335,10 +185,8 @@ class ClipPPOLagLoss(ClipPPOLoss):
         # ClipPPOLoss's keyword aliases
         actor_network = kwargs.pop("actor", None) or actor_network
         critic_network = kwargs.pop("critic", None) or critic_network
-        self._check_args(
-            actor_network, critic_network, cost_critic_network, num_constraints,
-            penalty_normalization, cost_surrogate, cost_advantage_normalization, cost_critic_coeff, kwargs,
-        )
+        self._check_args(actor_network, critic_network, cost_critic_network, num_constraints,
+                         cost_advantage_normalization, cost_critic_coeff, kwargs)
         if isinstance(critic_l2_coeff, bool) or not isinstance(critic_l2_coeff, (int, float)) or not (
             0 <= critic_l2_coeff < float("inf")
         ):
@@ -350,8 +198,6 @@ class ClipPPOLagLoss(ClipPPOLoss):
         self.normalize_advantage = bool(normalize_advantage)
         self.separate_cost_critic_loss = bool(separate_cost_critic_loss)
         self.num_constraints = num_constraints
-        self.penalty_normalization = penalty_normalization
-        self.cost_surrogate = cost_surrogate
         self.cost_advantage_normalization = cost_advantage_normalization
         device = self.entropy_coeff.device
         if self.functional:
@@ -363,68 +209,30 @@ class ClipPPOLagLoss(ClipPPOLoss):
             self.target_cost_critic_network_params = None
         self.register_coeff_buffer("cost_critic_coeff", float(cost_critic_coeff), device=device)
         self.critic_l2_coeff = float(critic_l2_coeff)
-        self.register_buffer("lagrange_multiplier", torch.zeros(num_constraints, device=device))
-        init = torch.as_tensor(lagrange_multiplier_init, dtype=torch.float32)
-        self.set_multiplier(init.expand(num_constraints) if init.ndim == 0 else init)
         self._cost_value_estimator = None
         # PPOLoss.__init__ may have cached in_keys before the cost critic existed.
         self._in_keys = None
         self._out_keys = None
 
     @staticmethod
-    def _check_args(actor, critic, cost_critic, m, penalty_normalization, cost_surrogate,
-                    cost_advantage_normalization, cost_critic_coeff, kwargs) -> None:
+    def _check_args(actor, critic, cost_critic, m, cost_advantage_normalization, cost_critic_coeff,
+                    kwargs) -> None:
         if actor is None or critic is None or cost_critic is None:
-            raise TypeError("ClipPPOLagLoss needs an actor, a reward critic and a cost critic.")
+            raise TypeError("A constrained PPO loss needs an actor, a reward critic and a cost critic.")
         if isinstance(m, bool) or not isinstance(m, int) or m < 1:
             raise ValueError(f"num_constraints must be a positive int, got {m!r}.")
-        for name, value, allowed in (
-            ("penalty_normalization", penalty_normalization, _PENALTY_NORMALIZATIONS),
-            ("cost_surrogate", cost_surrogate, _COST_SURROGATES),
-            ("cost_advantage_normalization", cost_advantage_normalization, _COST_ADVANTAGE_NORMALIZATIONS),
-        ):
-            if value not in allowed:
-                raise ValueError(f"{name} must be one of {allowed}, got {value!r}.")
+        if cost_advantage_normalization not in _COST_ADVANTAGE_NORMALIZATIONS:
+            raise ValueError(f"cost_advantage_normalization must be one of {_COST_ADVANTAGE_NORMALIZATIONS}, "
+                             f"got {cost_advantage_normalization!r}.")
         if kwargs.get("advantage_norm") is not None:
-            raise ValueError("ClipPPOLagLoss does not support advantage_norm; use normalize_advantage.")
+            raise ValueError("The constrained PPO losses do not support advantage_norm; use normalize_advantage.")
         if isinstance(cost_critic_coeff, bool) or not isinstance(cost_critic_coeff, (int, float)) or not (
             0 < cost_critic_coeff < float("inf")
         ):
             raise ValueError(f"cost_critic_coeff must be a finite number > 0, got {cost_critic_coeff!r}.")
         if kwargs.get("critic_coeff") == 0:
-            raise ValueError("ClipPPOLagLoss needs a reward critic loss: critic_coeff must be > 0 (or None for 1.0).")
-
-    # ------------------------------------------------------------------ multiplier
-
-    def set_multiplier(self, lagrange_multiplier: float | Sequence[float] | torch.Tensor) -> None:
-        """Writes ``lam`` (``[m]``, or a float when ``m == 1``) into the ``lagrange_multiplier`` buffer.
-
-        The buffer is updated in place (same device, dtype, storage). Assigning
-        ``loss.lagrange_multiplier = lam`` does the same.
-
-        Raises:
-            ValueError: a wrong shape, or a negative or non-finite entry.
-        """
-        buffer = self._buffers["lagrange_multiplier"]
-        m = buffer.shape[0]
-        lam = torch.as_tensor(lagrange_multiplier, dtype=buffer.dtype).detach()
-        if lam.ndim == 0 and m == 1:
-            lam = lam.reshape(1)
-        if lam.shape != (m,):
-            raise ValueError(
-                f"The Lagrange multiplier has shape {tuple(lam.shape)}; this loss has "
-                f"num_constraints={m}, so expected ({m},)."
-            )
-        if not bool(torch.isfinite(lam).all()) or bool((lam < 0).any()):
-            raise ValueError(f"The Lagrange multiplier must be finite and >= 0, got {lam.tolist()}.")
-        with torch.no_grad():
-            buffer.copy_(lam.to(buffer.device))
-
-    def __setattr__(self, name, value) -> None:
-        if name == "lagrange_multiplier" and "lagrange_multiplier" in getattr(self, "_buffers", {}):
-            self.set_multiplier(value)
-            return
-        super().__setattr__(name, value)
+            raise ValueError("A constrained PPO loss needs a reward critic loss: critic_coeff must be > 0 "
+                             "(or None for 1.0).")
 
     # ------------------------------------------------------------------ keys and value estimators
 
@@ -443,7 +251,7 @@ class ClipPPOLagLoss(ClipPPOLoss):
             keys = list(ClipPPOLoss.out_keys.fget(self))
             if self.separate_cost_critic_loss:
                 keys.append("loss_cost_critic")
-            keys.extend(["lagrange_multiplier", "cost_surrogate"])
+            keys.extend(self._own_out_keys)
             if self.critic_l2_coeff:
                 keys.append("loss_critic_l2")
             if self.log_explained_variance:
@@ -632,44 +440,6 @@ class ClipPPOLagLoss(ClipPPOLoss):
         var = (centred.pow(2) * weight).sum(dims, keepdim=True) / (count - 1).clamp_min(1)
         return centred / var.sqrt().clamp_min(1e-4)
 
-    def combine(self, reward_term: torch.Tensor, cost_term: torch.Tensor) -> torch.Tensor:
-        """``combine(x_R, x_C)`` of the class docstring, with the current ``lam``.
-
-        Args:
-            reward_term: ``[*B, 1]`` (an advantage or a surrogate).
-            cost_term: ``[*B, m]``.
-
-        Returns:
-            ``[*B, 1]``.
-        """
-        lam = self.lagrange_multiplier.detach()
-        penalty = (cost_term * lam).sum(-1, keepdim=True)
-        total = lam.sum()
-        if self.penalty_normalization == "sum":
-            return (reward_term - penalty) / (1 + total)
-        if self.penalty_normalization == "diff":
-            return (1 - total) * reward_term - penalty
-        return reward_term - penalty
-
-    def mixed_advantage(self, reward_advantage: torch.Tensor, cost_advantage: torch.Tensor) -> torch.Tensor:
-        """The mixed advantage ``combine(A_R, A_C)``, e.g. ``(A_R - lam . A_C) / (1 + sum(lam))``.
-
-        The inputs are used as given (normalise them first, as `forward` does).
-        """
-        return self.combine(reward_advantage, cost_advantage)
-
-    # ------------------------------------------------------------------ loss terms
-
-    def _policy_gain(self, ratio, clipped_ratio, reward_adv, cost_adv):
-        """The per-sample surrogate to maximise ``[*B, 1]``, and ``r * A_C`` for logging."""
-        if self.cost_surrogate == "mixed":
-            adv = self.mixed_advantage(reward_adv, cost_adv)
-            gain = torch.minimum(ratio * adv, clipped_ratio * adv)
-        else:
-            gain = self.combine(torch.minimum(ratio * reward_adv, clipped_ratio * reward_adv),
-                                torch.maximum(ratio * cost_adv, clipped_ratio * cost_adv))
-        return gain, ratio * cost_adv
-
     def critic_l2_penalty(self) -> torch.Tensor:
         """``critic_l2_coeff * sum(theta^2)`` over the trainable parameters of both critics (a scalar)."""
         params = []
@@ -795,6 +565,266 @@ class ClipPPOLagLoss(ClipPPOLoss):
             "target_actor_network_params", "target_critic_network_params", "target_cost_critic_network_params",
         )
         return td_out
+
+
+class ClipPPOLagLoss(ConstrainedPPOLoss):
+    """Clipped PPO loss with a cost critic and Lagrange multipliers (PPO-Lagrangian).
+
+    A drop-in for `torchrl.objectives.ClipPPOLoss` (Schulman et al. 2017)
+    for constrained MDPs: maximise ``J_R`` subject to ``J_Ci <= d_i``, ``i = 1..m``,
+    through the Lagrangian ``J_R - sum_i lam_i (J_Ci - d_i)`` (Ray et al. 2019;
+    PID-controlled ``lam``: Stooke et al. 2020). It adds a cost critic ``V_C``
+    trained on its own value target, and reads the multipliers ``lam`` (shape
+    ``[m]``) from the buffer ``lagrange_multiplier``, which a controller writes
+    once per epoch (`torchrl_safe.lagrange`), e.g.
+    ``loss.set_multiplier(controller.update(J_C))``.
+
+    **Policy objective.** With ``r`` the importance ratio, ``clip(r)`` its clip
+    to ``[1 - eps, 1 + eps]``, ``A_R`` the reward advantage (``[*B, 1]``) and
+    ``A_C`` the cost advantages (``[*B, m]``), after normalisation over the loss
+    input (``normalize_advantage=True``: ``A_R`` standardised, off by default as in
+    ``ClipPPOLoss``; ``cost_advantage_normalization``: ``A_C`` mean-centred per
+    constraint by default, as OmniSafe):
+
+        combine(x_R, x_C) = (x_R - sum_i lam_i x_Ci) / (1 + sum_i lam_i)    # "sum" (default)
+                          =  x_R - sum_i lam_i x_Ci                          # "none"
+                          = (1 - sum_i lam_i) x_R - sum_i lam_i x_Ci         # "diff"
+
+        "mixed" (default, OmniSafe):  A = combine(A_R, A_C)
+                                      loss_objective = -mean(min(r A, clip(r) A))
+        "pessimistic" (rlpyt PID):    loss_objective = -mean(combine(min(r A_R, clip(r) A_R),
+                                                                     max(r A_C, clip(r) A_C)))
+
+    ``penalty_normalization`` picks ``combine``; ``cost_surrogate`` picks the
+    form. The critics use the critic loss of `ClipPPOLoss`
+    (``loss_critic_type``, ``clip_value``) on their own targets.
+
+    **Keys** (all configurable with `set_keys`): those of ``ClipPPOLoss``
+    plus ``cost`` (``"cost"``, read as ``("next", "cost")``, ``[*B, m]``),
+    ``cost_value`` (``"cost_value"``, an out_key of the cost critic),
+    ``cost_advantage`` (``"cost_advantage"``) and ``cost_value_target``
+    (``"cost_value_target"``).
+
+    **Advantages.** Compute both advantages once per collected batch, *before*
+    splitting it into minibatches (``ReplayBuffer.extend``), with
+    `compute_advantage` (reward and cost GAE). If an advantage is missing,
+    `forward` estimates it, as ``ClipPPOLoss`` does, but only on
+    trajectory-shaped data (``[*B, T]`` in time order, see
+    `trajectory_break`); on anything else (a shuffled minibatch, where GAE
+    would mix unrelated steps) it raises ``ValueError`` naming
+    ``compute_advantage``. This holds for the reward and for the cost: running
+    TorchRL's ``GAE`` for the reward alone before ``extend`` is refused too.
+
+    **Outputs.** ``loss_objective`` (actor), ``loss_critic`` (both critics:
+    the reward critic's loss plus the cost critic's, ``cost_critic_coeff``
+    times its own) and ``loss_entropy`` (actor), which sum to the total loss:
+    TorchRL's usual ``loss_objective + loss_critic + loss_entropy`` trains
+    every network of the loss. With ``separate_cost_critic_loss=True`` the cost
+    critic's loss is reported as its own ``loss_cost_critic`` instead (then sum
+    all ``loss_*`` entries). Plus detached metrics: ``lagrange_multiplier`` (``[m]``),
+    ``cost_surrogate`` (``mean(r * A_C)``, ``[m]``), ``kl_approx``,
+    ``clip_fraction``, ``entropy``, ``ESS``, ``max_ratio``, ``mean_ratio``,
+    ``explained_variance`` and ``cost_explained_variance``.
+
+    Args:
+        actor_network (ProbabilisticTensorDictSequential): the policy.
+        critic_network (TensorDictModule): the reward critic, writing ``"state_value"``.
+        cost_critic_network (TensorDictModule): the cost critic, writing
+            ``"cost_value"`` with ``m`` features.
+
+    Keyword Args:
+        num_constraints (int): ``m``. Defaults to ``1``.
+        lagrange_multiplier_init (float or sequence of m floats): the initial
+            buffer value, ``>= 0``. Defaults to ``0.0`` (a controller overwrites it).
+        penalty_normalization (str): ``"sum"`` (divide by ``1 + sum(lam)``, the
+            default, OmniSafe), ``"none"``, or ``"diff"`` (``(1 - sum(lam)) x_R -
+            lam . x_C``, for a PID controller with ``diff_norm=True``).
+        cost_surrogate (str): ``"mixed"`` (mixed advantage inside the PPO clip,
+            default) or ``"pessimistic"`` (cost surrogate ``max(r A_C, clip(r) A_C)``).
+        normalize_advantage (bool): standardise the reward advantage over the
+            loss input. Defaults to ``False``, as ``ClipPPOLoss``; OmniSafe
+            standardises it (pass ``True``, or normalise once per batch yourself).
+        cost_advantage_normalization (str): ``"center"`` (subtract the mean per
+            constraint, default, OmniSafe), ``"standardize"`` or ``"none"``.
+            Centring keeps the cost advantages' scale and makes ``mean(r A_C)``
+            0 at ``r = 1``.
+        cost_critic_coeff (float): weight of the cost critic's loss. Defaults to ``1.0``.
+        separate_cost_critic_loss (bool): report the cost critic's loss as
+            ``loss_cost_critic`` instead of adding it to ``loss_critic``.
+            Defaults to ``False`` (TorchRL's usual sum trains both critics).
+            Unseparated with ``reduction="none"``, ``loss_critic`` is per sample
+            the reward critic's loss plus the cost critic's summed over the
+            constraints.
+        critic_l2_coeff (float): adds ``loss_critic_l2 = critic_l2_coeff * sum(theta^2)``
+            over both critics' parameters (OmniSafe's ``use_critic_norm`` with
+            ``critic_norm_coef``, 0.001 in its PPO-family configs; the recipes use that).
+            Defaults to ``0.0`` (off, as in ``ClipPPOLoss``).
+        clip_epsilon (float): the PPO clip. Defaults to ``0.2``.
+        **kwargs: the other keyword arguments of `ClipPPOLoss`
+            (``entropy_bonus``, ``entropy_coeff`` (OmniSafe uses ``0.0``),
+            ``critic_coeff``, ``loss_critic_type`` (OmniSafe: ``"l2"``),
+            ``separate_losses``, ``reduction``, ``clip_value``, ``functional``,
+            ``delay_actor``, ``max_importance_ratio``, ``device``,
+            ``normalize_advantage_exclude_dims``, ...). ``advantage_norm`` is not supported.
+
+    Raises:
+        TypeError: a keyword argument neither this loss nor ``ClipPPOLoss`` takes
+            (e.g. ``cost_limit``, which belongs to the multiplier's controller).
+        ValueError: an invalid setting; at run time, a cost, cost critic or
+            cost advantage whose width is not ``num_constraints``, or an
+            advantage to estimate on data that is not trajectory-shaped.
+
+    Examples:
+        >>> import torch
+        >>> from torch import nn
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl.modules import NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.objectives import ValueEstimators
+        >>> from torchrl_safe.objectives import ClipPPOLagLoss
+        >>> from torchrl_safe.lagrange import LagrangeMultiplier
+        >>> n_obs, n_act, m = 3, 2, 2
+        >>> spec = Bounded(-torch.ones(n_act), torch.ones(n_act), (n_act,))
+        >>> actor = ProbabilisticActor(
+        ...     TensorDictModule(nn.Sequential(nn.Linear(n_obs, 2 * n_act), NormalParamExtractor()),
+        ...                      in_keys=["observation"], out_keys=["loc", "scale"]),
+        ...     in_keys=["loc", "scale"], distribution_class=TanhNormal, spec=spec,
+        ...     return_log_prob=True)
+        >>> critic = ValueOperator(nn.Linear(n_obs, 1), in_keys=["observation"])
+        >>> cost_critic = ValueOperator(nn.Linear(n_obs, m), in_keys=["observation"],
+        ...                             out_keys=["cost_value"])
+        >>> loss = ClipPPOLagLoss(actor, critic, cost_critic, num_constraints=m)
+        >>> loss.make_value_estimator(ValueEstimators.GAE, gamma=0.99, lmbda=0.95)
+        >>> B, T = 4, 8
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(B, T, n_obs),
+        ...     ("next", "observation"): torch.randn(B, T, n_obs),
+        ...     ("next", "reward"): torch.randn(B, T, 1),
+        ...     ("next", "cost"): torch.rand(B, T, m),
+        ...     ("next", "done"): torch.zeros(B, T, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(B, T, 1, dtype=torch.bool),
+        ... }, [B, T])
+        >>> with torch.no_grad():
+        ...     data = actor(data)  # action and action_log_prob, as a collector writes them
+        >>> data = loss.compute_advantage(data)  # reward and cost GAE
+        >>> controller = LagrangeMultiplier(cost_limit=[25.0, 10.0])
+        >>> loss.set_multiplier(controller.update(torch.tensor([30.0, 5.0])))
+        >>> out = loss(data.reshape(-1))
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_critic', 'loss_entropy', 'loss_objective']
+        >>> out["lagrange_multiplier"]
+        tensor([0.0360, 0.0000])
+        >>> total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]  # TorchRL's sum
+        >>> total.backward()
+        >>> cost_critic.module.weight.grad is not None  # the cost critic trains too
+        True
+
+    References:
+        Schulman, Wolski, Dhariwal, Radford, Klimov (2017), "Proximal Policy
+        Optimization Algorithms", arXiv:1707.06347. Ray, Achiam, Amodei (2019),
+        "Benchmarking Safe Exploration in Deep Reinforcement Learning". Stooke,
+        Achiam, Abbeel (2020), "Responsive Safety in Reinforcement Learning by PID
+        Lagrangian Methods", ICML.
+    """
+
+    _own_out_keys = ("lagrange_multiplier", "cost_surrogate")
+
+    def __init__(
+        self,
+        actor_network: ProbabilisticTensorDictSequential | None = None,
+        critic_network: TensorDictModule | None = None,
+        cost_critic_network: TensorDictModule | None = None,
+        *,
+        num_constraints: int = 1,
+        lagrange_multiplier_init: float | Sequence[float] = 0.0,
+        penalty_normalization: Literal["sum", "none", "diff"] = "sum",
+        cost_surrogate: Literal["mixed", "pessimistic"] = "mixed",
+        **kwargs,
+    ):
+        for name, value, allowed in (("penalty_normalization", penalty_normalization, _PENALTY_NORMALIZATIONS),
+                                     ("cost_surrogate", cost_surrogate, _COST_SURROGATES)):
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {value!r}.")
+        super().__init__(actor_network, critic_network, cost_critic_network, num_constraints=num_constraints,
+                         **kwargs)
+        self.penalty_normalization = penalty_normalization
+        self.cost_surrogate = cost_surrogate
+        self.register_buffer("lagrange_multiplier", torch.zeros(num_constraints, device=self.entropy_coeff.device))
+        init = torch.as_tensor(lagrange_multiplier_init, dtype=torch.float32)
+        self.set_multiplier(init.expand(num_constraints) if init.ndim == 0 else init)
+
+    # ------------------------------------------------------------------ multiplier
+
+    def set_multiplier(self, lagrange_multiplier: float | Sequence[float] | torch.Tensor) -> None:
+        """Writes ``lam`` (``[m]``, or a float when ``m == 1``) into the ``lagrange_multiplier`` buffer.
+
+        The buffer is updated in place (same device, dtype, storage). Assigning
+        ``loss.lagrange_multiplier = lam`` does the same.
+
+        Raises:
+            ValueError: a wrong shape, or a negative or non-finite entry.
+        """
+        buffer = self._buffers["lagrange_multiplier"]
+        m = buffer.shape[0]
+        lam = torch.as_tensor(lagrange_multiplier, dtype=buffer.dtype).detach()
+        if lam.ndim == 0 and m == 1:
+            lam = lam.reshape(1)
+        if lam.shape != (m,):
+            raise ValueError(
+                f"The Lagrange multiplier has shape {tuple(lam.shape)}; this loss has "
+                f"num_constraints={m}, so expected ({m},)."
+            )
+        if not bool(torch.isfinite(lam).all()) or bool((lam < 0).any()):
+            raise ValueError(f"The Lagrange multiplier must be finite and >= 0, got {lam.tolist()}.")
+        with torch.no_grad():
+            buffer.copy_(lam.to(buffer.device))
+
+    def __setattr__(self, name, value) -> None:
+        if name == "lagrange_multiplier" and "lagrange_multiplier" in getattr(self, "_buffers", {}):
+            self.set_multiplier(value)
+            return
+        super().__setattr__(name, value)
+
+    # ------------------------------------------------------------------ the policy objective
+
+    def combine(self, reward_term: torch.Tensor, cost_term: torch.Tensor) -> torch.Tensor:
+        """``combine(x_R, x_C)`` of the class docstring, with the current ``lam``.
+
+        Args:
+            reward_term: ``[*B, 1]`` (an advantage or a surrogate).
+            cost_term: ``[*B, m]``.
+
+        Returns:
+            ``[*B, 1]``.
+        """
+        lam = self.lagrange_multiplier.detach()
+        penalty = (cost_term * lam).sum(-1, keepdim=True)
+        total = lam.sum()
+        if self.penalty_normalization == "sum":
+            return (reward_term - penalty) / (1 + total)
+        if self.penalty_normalization == "diff":
+            return (1 - total) * reward_term - penalty
+        return reward_term - penalty
+
+    def mixed_advantage(self, reward_advantage: torch.Tensor, cost_advantage: torch.Tensor) -> torch.Tensor:
+        """The mixed advantage ``combine(A_R, A_C)``, e.g. ``(A_R - lam . A_C) / (1 + sum(lam))``.
+
+        The inputs are used as given (normalise them first, as `forward` does).
+        """
+        return self.combine(reward_advantage, cost_advantage)
+
+    # ------------------------------------------------------------------ loss terms
+
+    def _policy_gain(self, ratio, clipped_ratio, reward_adv, cost_adv):
+        """The per-sample surrogate to maximise ``[*B, 1]``, and ``r * A_C`` for logging."""
+        if self.cost_surrogate == "mixed":
+            adv = self.mixed_advantage(reward_adv, cost_adv)
+            gain = torch.minimum(ratio * adv, clipped_ratio * adv)
+        else:
+            gain = self.combine(torch.minimum(ratio * reward_adv, clipped_ratio * reward_adv),
+                                torch.maximum(ratio * cost_adv, clipped_ratio * cost_adv))
+        return gain, ratio * cost_adv
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
