@@ -85,6 +85,28 @@ def main() -> None:
     breakdown(run, ours_rollout, *batches[-1])
 
 
+def collector_rows(run: OnPolicyRun, steps: int = 2000) -> list[tuple[str, float]]:
+    """us per collected step of the lean EpochCollector and of TorchRL's Collector, the same epoch of this run."""
+    from torchrl.collectors import Collector
+
+    from torchrl_safe.recipes.rollout import EpochCollector
+
+    p = run.parts
+    rows = []
+    for name in ("EpochCollector (the default)", "TorchRL Collector (fast_rollout=False)"):
+        if name.startswith("Epoch"):
+            collector = EpochCollector(p.env, p.rollout_policy, steps, steps)
+        else:
+            collector = Collector(p.env, p.rollout_policy, frames_per_batch=steps, total_frames=steps,
+                                  reset_at_each_iter=True, auto_register_policy_transforms=False, trust_policy=True,
+                                  track_traj_ids=False)
+        t0 = time.perf_counter()
+        next(iter(collector))
+        rows.append((f"one collected step, {name}", (time.perf_counter() - t0) / steps * 1e6))
+        collector.shutdown()
+    return rows
+
+
 def _per_call_us(fn, n: int) -> float:
     fn()
     t0 = time.perf_counter()
@@ -115,6 +137,7 @@ def breakdown(run: OnPolicyRun, rollout_steps_per_s: float, batch, feedback: Con
             ("the rollout policy", _per_call_us(lambda: policy(td), n)),
         ]
     rows.append(("one collected step, end to end (this run)", 1e6 / rollout_steps_per_s))
+    rows.extend(collector_rows(run))
     print("\nper env step (us)")
     for name, us in rows:
         print(f"  {name:48}{us:>8.0f}")

@@ -126,12 +126,22 @@ class SafetyTaskEnv(EnvBase):
             device=self.device,
         )
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action").detach().cpu().numpy().reshape(self.num_envs, -1)
+    def step_arrays(self, action: np.ndarray):
+        """One step of every sub-env on plain arrays: `action` `[num_envs, act]` gives
+        `(observation, reward, cost, terminated, truncated)` as numpy arrays, the time limit applied.
+
+        What `_step` does before it wraps the result in a TensorDict; a lean rollout
+        loop (`torchrl_safe.recipes.rollout`) calls it directly.
+        """
         obs, reward, cost, terminated, truncated = self.sim.step(action)
         self._elapsed += 1
         truncated = truncated | (self._elapsed >= self.max_episode_steps)
         self._obs[:] = obs
+        return self._obs, reward, cost, terminated, truncated
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").detach().cpu().numpy().reshape(self.num_envs, -1)
+        _, reward, cost, terminated, truncated = self.step_arrays(action)
         shape = self.batch_size
         dev = self.device
         terminated_t = torch.from_numpy(terminated).reshape(*shape, 1)

@@ -57,6 +57,7 @@ class RunParts:
         cost_limit: `d`, one entry per constraint.
         hooks: the algorithm's `EpochHook`s.
         steps_per_epoch, num_epochs, checkpoint_every, eval_episodes, seed: the loop's schedule.
+        fast_rollout: collect with `EpochCollector` where it applies.
         label: `"<algo> <task>"`, for progress bars and messages.
         make_eval_env: `() -> env`, a one-env copy of the training env, for evaluation.
     """
@@ -79,6 +80,7 @@ class RunParts:
     checkpoint_every: int = 1
     eval_episodes: int = 0
     seed: int = 0
+    fast_rollout: bool = True
     label: str = ""
     make_eval_env: object = None
 
@@ -177,6 +179,6 @@ def build_run(cfg: TrainConfig) -> RunParts:
         window=EpisodeCostWindow(cfg.episode_window, episode_length=episode_length),
         cost_limit=torch.full((num_costs,), cfg.cost_limit), hooks=hooks,
         steps_per_epoch=cfg.steps_per_epoch, num_epochs=cfg.num_epochs, checkpoint_every=cfg.checkpoint_every,
-        eval_episodes=cfg.eval_episodes, seed=cfg.seed, label=f"{cfg.algo} {cfg.env}",
+        eval_episodes=cfg.eval_episodes, seed=cfg.seed, fast_rollout=cfg.fast_rollout, label=f"{cfg.algo} {cfg.env}",
         make_eval_env=lambda: make_training_env(cfg, algorithm, num_envs=1),
     )

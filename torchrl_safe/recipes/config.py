@@ -78,6 +78,9 @@ class TrainConfig:
     - `compile`: `torch.compile` the loss module's gradient step instead of taking the fused step.
     - `fused_update`: the PPO family's fused gradient step where it is the same math
       (`torchrl_safe.recipes.fused`; tested equal to the loss module's step).
+    - `fast_rollout`: collect with `EpochCollector` (the same data as TorchRL's `Collector`,
+      without its per-step machinery) where it applies: `make_env`'s own transforms and the
+      recipes' policy, on the CPU; other stacks (Sauté) take the `Collector`.
     - `device`: torch device (`cpu`, `cuda`, `cuda:0`, `mps`).
     - `max_episode_steps`: override of the task's time limit.
     - `trust_region_kl`: the KL radius delta of TRPO, TRPO-Lag and CPO (`trpo*`, `cpo`; OmniSafe 0.01);
@@ -147,6 +150,7 @@ class TrainConfig:
     threads: int = 1
     compile: bool = False
     fused_update: bool = True
+    fast_rollout: bool = True
     device: str = "cpu"
     max_episode_steps: int | None = None
     # -- penalty methods (IP3O, P3O) --

@@ -1,6 +1,6 @@
 """The shared on-policy loop, read top to bottom in `OnPolicyRun.train`:
 
-    Collector (new episodes each epoch) -> finite check -> episode statistics
+    EpochCollector or Collector (new episodes each epoch) -> finite check -> episode statistics
       -> ConstraintFeedback (J_C, d, J_C - d, the controller's lam) -> hooks.before_update
       -> reward and cost GAE -> updater.update(batch, feedback) -> finite check
       -> hooks.after_update -> logs -> checkpoint
@@ -50,6 +50,7 @@ from .checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkp
 from .config import TrainConfig
 from .evaluate import evaluate_policy
 from .feedback import ConstraintFeedback
+from .rollout import EpochCollector, NonFiniteObservation
 
 __all__ = ["OnPolicyRun", "NonFiniteError", "episode_statistics", "normalize_advantages", "CHECKPOINT",
            "LOG_NAME", "epoch_line"]
@@ -272,22 +273,26 @@ class OnPolicyRun:
         if remaining <= 0:
             return self.history
         num_envs = max(1, p.env.batch_size.numel())
-        bar = progress_bar(total=self.num_epochs * p.steps_per_epoch, desc=p.label,
-                           disable=not self.progress)
+        bar = progress_bar(total=self.num_epochs * p.steps_per_epoch, desc=p.label, disable=not self.progress)
         bar.update(self.env_steps)
-        policy = _Ticking(p.rollout_policy, bar, num_envs, every=max(1, p.steps_per_epoch // num_envs // 50))
-        # Building the collector resets the env (which feeds the observation statistics) and may draw
+        # Building a collector resets the env (which feeds the observation statistics) and may draw
         # from the RNG: the env's and the RNG's state are put back afterwards (the checkpoint's on resume).
         env_state = {k: v.clone() for k, v in p.env.transform.state_dict().items()}
         rng = self._rng_to_restore if self._rng_to_restore is not None else rng_state()
         self._rng_to_restore = None
-        collector = Collector(
-            p.env, policy, frames_per_batch=p.steps_per_epoch, total_frames=remaining * p.steps_per_epoch,
-            reset_at_each_iter=True,  # every epoch starts new episodes (OmniSafe), so resume is exact
-            auto_register_policy_transforms=False, device=p.env.device,
-            trust_policy=True,  # the GaussianPolicy writes exactly its declared keys: skip the checks
-            track_traj_ids=False,  # GAE reads the done flags; trajectory ids are not used
-        )
+        frames = dict(frames_per_batch=p.steps_per_epoch, total_frames=remaining * p.steps_per_epoch)
+        ticking = None
+        if p.fast_rollout and EpochCollector.unsupported(p.env, p.rollout_policy) is None:
+            collector = EpochCollector(p.env, p.rollout_policy, progress=bar.update, **frames)
+        else:
+            ticking = _Ticking(p.rollout_policy, bar, num_envs, every=max(1, p.steps_per_epoch // num_envs // 50))
+            collector = Collector(
+                p.env, ticking, **frames,
+                reset_at_each_iter=True,  # every epoch starts new episodes (OmniSafe), so resume is exact
+                auto_register_policy_transforms=False, device=p.env.device,
+                trust_policy=True,  # the GaussianPolicy writes exactly its declared keys: skip the checks
+                track_traj_ids=False,  # GAE reads the done flags; trajectory ids are not used
+            )
         p.env.transform.load_state_dict(env_state)
         set_rng_state(rng)
         p.env.set_seed(episode_seed(p.seed, self.epoch, num_envs))
@@ -306,8 +311,11 @@ class OnPolicyRun:
                 if self.epoch % p.checkpoint_every == 0 or self.epoch == self.num_epochs:
                     self.save()
                 p.env.set_seed(episode_seed(p.seed, self.epoch, num_envs))  # the next epoch's resets
-                policy.calls = 0
+                if ticking is not None:
+                    ticking.calls = 0
                 t_start = time.perf_counter()
+        except NonFiniteObservation as err:
+            self._stop(str(err), self.epoch + 1)
         finally:
             bar.close()
             collector.shutdown()

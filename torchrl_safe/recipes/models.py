@@ -90,13 +90,17 @@ class GaussianPolicy(TensorDictModuleBase):
         self.in_keys = [obs_key]
         self.out_keys = ["loc", "scale", "action", "action_log_prob"]
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        loc, scale = self.head(tensordict.get(self.in_keys[0]))
+    def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """`(loc, scale, action, action_log_prob)` for `obs`, on plain tensors (what `forward` writes)."""
+        loc, scale = self.head(obs)
         if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN):
             action = loc
         else:
             action = loc + scale * torch.randn_like(loc)
-        log_prob = gaussian_log_prob(action, loc, scale)
+        return loc, scale, action, gaussian_log_prob(action, loc, scale)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        loc, scale, action, log_prob = self.act(tensordict.get(self.in_keys[0]))
         tensordict.set("loc", loc)
         tensordict.set("scale", scale)
         tensordict.set("action", action)

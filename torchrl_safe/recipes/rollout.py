@@ -1,0 +1,171 @@
+"""`EpochCollector`: epochs of `make_env`'s standard stack, stepped without TorchRL's per-step machinery.
+
+A TorchRL `Collector` step goes through `EnvBase.step`, the `TransformedEnv`, each
+transform and the collector's carrier: about 0.6 ms around a 0.04 ms physics step
+on one HalfCheetah env. For the stack `make_env` builds (`SafetyTaskEnv` under
+`StepCounter`, `RewardSum` of the reward and the cost, and optionally
+`RunningObservationNorm`) and the recipes' `GaussianPolicy`, `EpochCollector`
+does the same work on plain tensors: the policy's `act`, the simulators'
+`SafetyTaskEnv.step_arrays`, the step count and episode sums by hand, the
+observation statistics through the transform's own methods, and resets through
+the env's own `reset` (rare: once per episode). It returns, epoch by epoch, the
+TensorDict that `Collector(env, policy, frames_per_batch, reset_at_each_iter=True,
+trust_policy=True, track_traj_ids=False)` returns, key for key and bit for bit
+(tested, seeded, against the Collector on velocity and navigation tasks, one and
+several envs, with and without the normaliser). Any other stack (Sauté, your
+own transforms) is refused by `EpochCollector.unsupported` and the loop takes the
+TorchRL `Collector`. A non-finite observation stops the collection with a
+`NonFiniteObservation` naming the sub-env and the step.
+
+>>> from torchrl_safe.recipes.rollout import EpochCollector  # the loop builds one where it applies
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.envs import RewardSum, StepCounter, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from ..envs.cost_spec import COST_KEY, EPISODE_COST_KEY, EPISODE_REWARD_KEY
+from ..envs.task_env import SafetyTaskEnv
+from ..envs.transforms.obs_norm import RunningObservationNorm
+from .models import GaussianPolicy
+
+__all__ = ["EpochCollector", "NonFiniteObservation"]
+
+_ROOT = ("observation", "step_count", EPISODE_REWARD_KEY, EPISODE_COST_KEY, "action", "loc", "scale",
+         "action_log_prob")
+_NEXT = ("observation", "step_count", EPISODE_REWARD_KEY, EPISODE_COST_KEY, "reward", COST_KEY, "done",
+         "terminated", "truncated")
+
+
+class NonFiniteObservation(RuntimeError):
+    """A simulator returned a NaN or infinite observation."""
+
+
+class EpochCollector:
+    """Epochs of `frames_per_batch` env steps, each starting new episodes (see the module docstring).
+
+    Args:
+        env: a `make_env` env (`EpochCollector.unsupported(env, policy)` must be `None`).
+        policy: the recipes' `GaussianPolicy`.
+        frames_per_batch: env steps per epoch, all sub-envs together (a multiple of their number).
+        total_frames: env steps over all epochs; iteration stops there.
+        progress: called with the number of env steps done since its last call, about 50 times an epoch.
+    """
+
+    def __init__(self, env: TransformedEnv, policy: GaussianPolicy, frames_per_batch: int, total_frames: int,
+                 progress: Callable[[int], None] | None = None):
+        reason = self.unsupported(env, policy)
+        if reason is not None:
+            raise ValueError(f"EpochCollector cannot step this env: {reason}.")
+        base: SafetyTaskEnv = env.base_env
+        if frames_per_batch % base.num_envs:
+            raise ValueError(f"frames_per_batch ({frames_per_batch}) must be a multiple of num_envs ({base.num_envs}).")
+        self.env, self.base, self.policy = env, base, policy
+        self.norm = next((t for t in env.transform if isinstance(t, RunningObservationNorm)), None)
+        self.frames_per_batch, self.total_frames = frames_per_batch, total_frames
+        self.progress = progress
+        self.steps = frames_per_batch // base.num_envs
+
+    @staticmethod
+    def unsupported(env, policy) -> str | None:
+        """Why `EpochCollector` would not reproduce the `Collector` on `env` and `policy` (`None`: it does)."""
+        if type(policy) is not GaussianPolicy:
+            return f"the policy is a {type(policy).__name__}, not a GaussianPolicy"
+        if not isinstance(env, TransformedEnv) or not isinstance(env.base_env, SafetyTaskEnv):
+            return "it is not a make_env env (a TransformedEnv over a SafetyTaskEnv)"
+        if env.base_env.device.type != "cpu":
+            return "it is not on the CPU"
+        transforms = list(env.transform)
+        kinds = [type(t) for t in transforms]
+        if kinds not in ([StepCounter, RewardSum], [StepCounter, RewardSum, RunningObservationNorm]):
+            return f"its transforms are {[k.__name__ for k in kinds]}, not make_env's"
+        counter, sums = transforms[0], transforms[1]
+        if counter.max_steps is not None or list(counter.step_count_keys) != ["step_count"]:
+            return "its StepCounter has a max_steps or other keys"
+        if list(sums.in_keys) != ["reward", COST_KEY] or list(sums.out_keys) != [EPISODE_REWARD_KEY, EPISODE_COST_KEY]:
+            return "its RewardSum sums other keys"
+        if len(transforms) == 3 and list(transforms[2].in_keys) != ["observation"]:
+            return "its RunningObservationNorm normalises another key"
+        if policy.in_keys != ["observation"]:
+            return "the policy reads another key than observation"
+        return None
+
+    def shutdown(self) -> None:
+        """Nothing to release (the env belongs to the caller); for the `Collector` interface."""
+
+    def __iter__(self):
+        for _ in range(self.total_frames // self.frames_per_batch):
+            yield self.collect()
+
+    @torch.no_grad()
+    def collect(self) -> TensorDict:
+        """One epoch: reset every sub-env, then `frames_per_batch` steps; the Collector's TensorDict."""
+        base, norm, shape = self.base, self.norm, self.base.batch_size
+        n, steps = base.num_envs, self.steps
+        carrier = self.env.reset()
+        obs = carrier.get("observation")
+        step_count = carrier.get("step_count")
+        ep_reward, ep_cost = carrier.get(EPISODE_REWARD_KEY), carrier.get(EPISODE_COST_KEY)
+        act_dim, num_costs = base.action_spec.shape[-1], ep_cost.shape[-1]
+        widths = {"observation": obs.shape[-1], "step_count": 1, EPISODE_REWARD_KEY: 1, EPISODE_COST_KEY: num_costs,
+                  "action": act_dim, "loc": act_dim, "scale": act_dim, "reward": 1, COST_KEY: num_costs,
+                  "done": 1, "terminated": 1, "truncated": 1}
+        dtypes = {"step_count": torch.int64, "done": torch.bool, "terminated": torch.bool, "truncated": torch.bool}
+        lead = (steps, *shape)  # time-major while stepping; transposed to TorchRL's [N, T] at the end
+
+        def buffer(key):
+            return torch.empty((*lead, widths[key]), dtype=dtypes.get(key, torch.float32))
+
+        root = {k: buffer(k) for k in _ROOT if k != "action_log_prob"}
+        root["action_log_prob"] = torch.empty(lead)
+        nxt = {k: buffer(k) for k in _NEXT}
+        tick = max(1, steps // 50)
+        with set_exploration_type(ExplorationType.RANDOM):
+            for t in range(steps):
+                loc, scale, action, log_prob = self.policy.act(obs)
+                for key, value in (("observation", obs), ("step_count", step_count), (EPISODE_REWARD_KEY, ep_reward),
+                                   (EPISODE_COST_KEY, ep_cost), ("action", action), ("loc", loc), ("scale", scale),
+                                   ("action_log_prob", log_prob)):
+                    root[key][t] = value
+                raw, reward, cost, terminated, truncated = base.step_arrays(action.numpy().reshape(n, -1))
+                if not np.isfinite(raw).all():
+                    bad = int(np.flatnonzero(~np.isfinite(raw).all(-1))[0])
+                    raise NonFiniteObservation(f"non-finite observation from sub-env {bad} at step {t + 1} of the epoch")
+                next_obs = torch.from_numpy(raw.copy()).reshape(*shape, -1)
+                if norm is not None:
+                    next_obs = norm._apply_transform(next_obs)
+                reward = torch.from_numpy(reward.astype(np.float32)).reshape(*shape, 1)
+                cost = torch.from_numpy(cost.astype(np.float32)).reshape(*shape, -1)
+                terminated = torch.from_numpy(terminated).reshape(*shape, 1)
+                truncated = torch.from_numpy(truncated).reshape(*shape, 1)
+                done = terminated | truncated
+                step_count, ep_reward, ep_cost = step_count + 1, ep_reward + reward, ep_cost + cost
+                for key, value in (("observation", next_obs), ("step_count", step_count),
+                                   (EPISODE_REWARD_KEY, ep_reward), (EPISODE_COST_KEY, ep_cost), ("reward", reward),
+                                   (COST_KEY, cost), ("done", done), ("terminated", terminated),
+                                   ("truncated", truncated)):
+                    nxt[key][t] = value
+                obs = next_obs
+                if bool(done.any()):  # the env's own partial reset, as step_and_maybe_reset does
+                    carrier = self.env.reset(TensorDict(
+                        {"observation": obs, "step_count": step_count, EPISODE_REWARD_KEY: ep_reward,
+                         EPISODE_COST_KEY: ep_cost, "done": done, "terminated": terminated, "truncated": truncated,
+                         "_reset": done}, batch_size=shape))
+                    obs, step_count = carrier.get("observation"), carrier.get("step_count")
+                    ep_reward, ep_cost = carrier.get(EPISODE_REWARD_KEY), carrier.get(EPISODE_COST_KEY)
+                if self.progress is not None and (t + 1) % tick == 0:
+                    self.progress(tick * n)
+        if self.progress is not None and steps % tick:
+            self.progress((steps % tick) * n)
+        flags = torch.zeros((*lead, 1), dtype=torch.bool)
+        data = {**root, "done": flags, "terminated": flags.clone(), "truncated": flags.clone(), "next": nxt}
+        out = TensorDict(data, batch_size=lead)
+        if shape:  # [T, N] -> [N, T]
+            out = out.transpose(0, 1).contiguous()
+        return out
