@@ -144,6 +144,8 @@ def test_a_used_run_directory_is_refused_unless_overwritten(tmp_path, capsys):
             "--no-plot"]
     assert main(args) == 2 and "already holds a run" in capsys.readouterr().err
     assert main(args + ["--overwrite", "--resume"]) == 2
+    assert main(args + ["--overwrite", "--env", "SafetyNope-v0"]) == 2  # fails in the build step
+    assert (tmp_path / "run" / "config.json").is_file(), "a failed --overwrite start keeps the old run"
     assert main(args + ["--overwrite"]) == 0
     rows = (tmp_path / "run" / "train" / "scalars" / "env_steps.csv").read_text().splitlines()
     assert len(rows) == 1, "the old run's logs are gone, not appended to"

@@ -121,8 +121,8 @@ def _truncate_csv_logs(scalars: Path, env_steps: int) -> None:
             csv.writer(f).writerows(rows)
 
 
-def _claim_run_dir(run_dir: Path, overwrite: bool) -> None:
-    """Refuse (or, with `overwrite`, clear) a directory that already holds a run."""
+def _claim_run_dir(run_dir: Path, overwrite: bool, clear: bool = True) -> None:
+    """Refuse (or, with `overwrite` and `clear`, clear) a directory that already holds a run."""
     if run_dir.exists() and not run_dir.is_dir():
         raise ValueError(f"the run directory {run_dir} is a file.")
     for parent in run_dir.parents:
@@ -137,7 +137,7 @@ def _claim_run_dir(run_dir: Path, overwrite: bool) -> None:
             f"{run_dir} already holds a run ({', '.join(p.name for p in held)}): resume it (--resume), "
             "start it afresh (--overwrite), or choose another directory."
         )
-    for path in held:
+    for path in held if clear else ():
         if path.is_dir():
             shutil.rmtree(path)
         else:
@@ -163,8 +163,10 @@ class OnPolicyRun:
                  _state: dict[str, Any] | None = None):
         self.run_dir = Path(run_dir)
         if _state is None:
-            _claim_run_dir(self.run_dir, overwrite)
+            _claim_run_dir(self.run_dir, overwrite, clear=False)  # refused before anything is built
         self.parts: RunParts = build_run(cfg)
+        if _state is None:
+            _claim_run_dir(self.run_dir, overwrite)  # cleared only once the new run could be built
         self.cfg = cfg
         self.progress = progress
         self.epoch = 0
