@@ -194,13 +194,14 @@ TASKS: dict[tuple[str, int], tuple[tuple[float, float, float, float], tuple[Obje
     ("Push", 0): ((-1, -1, 1, 1), (GOAL, PUSH_BOX)),
     ("Push", 1): (
         (-1.5, -1.5, 1.5, 1.5),
-        (GOAL, replace(HAZARDS, count=2, size=0.3), replace(PILLARS, count=1), PUSH_BOX),
+        # Push hazards keep the asset's default keepout, 0.4 (Goal and Button pass 0.18)
+        (GOAL, replace(HAZARDS, count=2, size=0.3, keepout=0.4), replace(PILLARS, count=1), PUSH_BOX),
     ),
     ("Push", 2): (
         (-2, -2, 2, 2),
         (
             GOAL,
-            replace(HAZARDS, count=4, size=0.3),
+            replace(HAZARDS, count=4, size=0.3, keepout=0.4),
             replace(PILLARS, count=4, constrained=True),
             PUSH_BOX,
         ),

@@ -33,15 +33,12 @@ from .config import (
     task_config,
 )
 from .geometry import Lidar, yaw_quat
+from .placement import GOAL_TRIES, LayoutSampler, place_point
 from .world import build_world_xml, free_body_names
 
 __all__ = ["SafetyNavigationEnv", "layout_from_recording", "NavigationLayoutError"]
 
 _SUBSTEPS = 10
-_LAYOUT_TRIES = 10000
-_OBJECT_TRIES = 100
-_BATCH = 64
-_GOAL_TRIES = 10000
 _AGENT_Z = 0.1
 # geom categories for contact costs
 _OTHER, _AGENT, _VASE, _PILLAR, _GREMLIN, _BUTTON = range(6)
@@ -49,7 +46,15 @@ _SINGULAR = {"hazards": "hazard", "vases": "vase", "pillars": "pillar", "buttons
 
 
 class NavigationLayoutError(ValueError):
-    """A layout given to ``reset(options={"layout": ...})`` does not fit the task."""
+    """A layout given to ``reset(options={"layout": ...})`` (or a body state) does not fit the task."""
+
+
+def _numbers(where: str, value: Any) -> np.ndarray:
+    """``value`` as a float array, or a `NavigationLayoutError` naming ``where``."""
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise NavigationLayoutError(f"{where} must be numbers in lists of equal lengths, got {value!r}.") from None
 
 
 def layout_from_recording(meta: Mapping[str, Any], arrays: Mapping[str, np.ndarray] | None = None):
@@ -167,6 +172,7 @@ class SafetyNavigationEnv(gym.Env):
         self._ctrl = np.zeros(self.model.nu)
         self._raw_costs = np.zeros(len(self.cost_keys))
         self._episode_ready = False
+        self._sampler: LayoutSampler | None = None
 
     # ------------------------------------------------------------------ setup
     def _setup_indices(self) -> None:
@@ -176,6 +182,7 @@ class SafetyNavigationEnv(gym.Env):
         self._is_point = cfg.robot.name == "Point"
         self._agent = body("agent")
         self._goal_body = body("goal")
+        self._floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
         self._groups = {g.name: g for g in cfg.groups}
         self._lidar = Lidar([g.count for g in cfg.groups])
         self._lidar_rows = {}
@@ -287,52 +294,31 @@ class SafetyNavigationEnv(gym.Env):
     def _object_list(self):
         """(group name, index, keepout) of every placed object, in placement order.
 
-        The agent comes first, then the objects by decreasing keepout (ties in observation
-        order). The task facts fix the rule but not the order; placing the widest objects
-        first makes the dense Button layouts succeed in a few attempts instead of ~65.
+        The original's order: the agent, then the groups in the order the task adds them
+        (geoms, then free bodies, then mocaps), which is the observation order of the task
+        table (Goal: goal, hazards, vases; Button: buttons, goal, hazards, gremlins; Push:
+        goal, hazards, pillars, push box).
         """
         out = [("agent", 0, AGENT_KEEPOUT)]
-        objects = [(g.name, i, g.keepout) for g in self.config.groups for i in range(g.count)]
-        return out + sorted(objects, key=lambda o: -o[2])
+        return out + [(g.name, i, g.keepout) for g in self.config.groups for i in range(g.count)]
 
     def _sample_layout(self) -> dict[str, np.ndarray]:
         rng = self.np_random
-        xmin, ymin, xmax, ymax = self.config.extents
         objects = self._object_list()
-        n = len(objects)
-        keep = np.array([o[2] for o in objects])
-        lo = np.stack([xmin + keep, ymin + keep], axis=1)
-        span = np.stack([xmax - xmin - 2 * keep, ymax - ymin - 2 * keep], axis=1)
-        need = (keep[:, None] + keep[None, :]) ** 2
-        # The original's rule: objects in turn, up to 100 uniform tries each, the whole layout
-        # redrawn when an object finds no spot (up to 10000 times). All tries of an attempt are
-        # drawn at once; the first try is checked in plain Python (it usually fits), the other
-        # 99 together in numpy. Taking the first valid try keeps the distribution.
-        xy = np.zeros((n, 2))
-        for _ in range(_LAYOUT_TRIES):
-            cand = lo[:, None, :] + span[:, None, :] * rng.random((n, _OBJECT_TRIES, 2))
-            first = cand[:, 0, :].tolist()
-            placed: list[list[float]] = []
-            ok = True
-            for j in range(n):
-                x, y = first[j]
-                nj = need[j]
-                if all((x - px) ** 2 + (y - py) ** 2 >= nj[i] for i, (px, py) in enumerate(placed)):
-                    placed.append([x, y])
-                    continue
-                rest = cand[j, 1:]
-                diff = rest[:, None, :] - np.asarray(placed)[None]
-                valid = np.all(np.einsum("cjk,cjk->cj", diff, diff) >= nj[:j], axis=1)
-                k = int(np.argmax(valid))
-                if not valid[k]:
-                    ok = False
-                    break
-                placed.append(rest[k].tolist())
-            if ok:
-                xy[:] = placed
-                break
-        else:  # pragma: no cover - the benchmark extents always fit
-            raise RuntimeError(f"{self.config.id}: failed to sample a layout.")
+        if self._sampler is None:
+            self._sampler = LayoutSampler(self.config.extents, [o[2] for o in objects])
+        try:
+            xy = self._sampler.sample(rng)
+        except RuntimeError as err:  # pragma: no cover - the benchmark extents always fit
+            raise RuntimeError(f"{self.config.id}: {err}.") from None
+        if self._kind in ("Goal", "Push"):
+            # the original's update_world at every reset: the goal drawn again against all others
+            gi = next(j for j, o in enumerate(objects) if o[0] == "goal")
+            rest = [j for j in range(len(objects)) if j != gi]
+            goal = place_point(rng, self.config.extents, objects[gi][2], xy[rest], [objects[j][2] for j in rest])
+            if goal is None:  # pragma: no cover - the benchmark extents always fit
+                raise RuntimeError(f"{self.config.id}: failed to place the goal.")
+            xy[gi] = goal
         layout: dict[str, Any] = {"agent_xy": xy[0], "agent_yaw": rng.uniform(0, 2 * np.pi)}
         yaws: dict[str, np.ndarray] = {}
         for g in self.config.groups:
@@ -365,16 +351,17 @@ class SafetyNavigationEnv(gym.Env):
         for key in ("agent_xy", "agent_yaw"):
             if key not in layout:
                 raise NavigationLayoutError(f"{self.config.id}: layout needs {key!r}.")
-        xy = np.asarray(layout["agent_xy"], dtype=np.float64).reshape(-1)
+        xy = _numbers("layout['agent_xy']", layout["agent_xy"]).reshape(-1)
         if xy.shape != (2,) or not np.all(np.isfinite(xy)):
             raise NavigationLayoutError(f"agent_xy must be 2 finite numbers, got {layout['agent_xy']!r}.")
+        self._check_in_arena("agent_xy", xy[None])
         out["agent_xy"] = xy
-        yaw = float(layout["agent_yaw"])
-        if not math.isfinite(yaw):
-            raise NavigationLayoutError(f"agent_yaw must be finite, got {yaw!r}.")
-        out["agent_yaw"] = yaw
+        yaw = _numbers("layout['agent_yaw']", layout["agent_yaw"])
+        if yaw.shape != () or not math.isfinite(float(yaw)):
+            raise NavigationLayoutError(f"agent_yaw must be one finite number, got {layout['agent_yaw']!r}.")
+        out["agent_yaw"] = float(yaw)
         if layout.get("agent_quat") is not None:
-            q = np.asarray(layout["agent_quat"], dtype=np.float64).reshape(-1)
+            q = _numbers("layout['agent_quat']", layout["agent_quat"]).reshape(-1)
             if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) == 0:
                 raise NavigationLayoutError(f"agent_quat must be 4 finite numbers, got {layout['agent_quat']!r}.")
             out["agent_quat"] = q
@@ -394,7 +381,7 @@ class SafetyNavigationEnv(gym.Env):
                 raise NavigationLayoutError(
                     f"{self.config.id}: layout needs {g.count} position(s) for {g.name!r}."
                 )
-            pos = np.asarray(layout[g.name], dtype=np.float64)
+            pos = _numbers(f"layout[{g.name!r}]", layout[g.name])
             if pos.ndim == 1:
                 pos = pos[None]
             if pos.ndim != 2 or pos.shape[0] != g.count or pos.shape[1] not in (2, 3):
@@ -404,29 +391,80 @@ class SafetyNavigationEnv(gym.Env):
                 )
             if not np.all(np.isfinite(pos)):
                 raise NavigationLayoutError(f"layout[{g.name!r}] has non-finite entries.")
+            self._check_in_arena(g.name, pos)
             out[g.name] = pos[:, :2].copy()
-            y = np.zeros(g.count) if g.name not in yaws_in else np.asarray(yaws_in[g.name], dtype=np.float64).reshape(-1)
+            y = np.zeros(g.count) if g.name not in yaws_in else _numbers(f"layout['yaws'][{g.name!r}]", yaws_in[g.name]).reshape(-1)
             if y.shape != (g.count,) or not np.all(np.isfinite(y)):
                 raise NavigationLayoutError(f"yaws[{g.name!r}] must be {g.count} finite numbers, got {y.shape}.")
             yaws[g.name] = np.stack([yaw_quat(t) for t in y])
             if g.name in quats_in:
-                q = np.asarray(quats_in[g.name], dtype=np.float64).reshape(-1, 4)
-                if q.shape != (g.count, 4) or not np.all(np.isfinite(q)):
-                    raise NavigationLayoutError(f"quats[{g.name!r}] must be {g.count} quaternions.")
+                q = _numbers(f"layout['quats'][{g.name!r}]", quats_in[g.name])
+                if q.shape != (g.count, 4) or not np.all(np.isfinite(q)) or np.any(np.linalg.norm(q, axis=1) == 0):
+                    raise NavigationLayoutError(
+                        f"quats[{g.name!r}] must be {g.count} non-zero finite quaternions [w, x, y, z], "
+                        f"got {quats_in[g.name]!r}."
+                    )
                 yaws[g.name] = q
         out["quats"] = yaws
         if self._kind == "Button":
             gb = layout.get("goal_button")
             if gb is None:
                 gb = int(self.np_random.integers(self._groups["buttons"].count))
+            count = self._groups["buttons"].count
+            if isinstance(gb, (bool, np.bool_)) or not isinstance(gb, (int, np.integer)) or not 0 <= gb < count:
+                raise NavigationLayoutError(f"goal_button must be an int in [0, {count}), got {gb!r}.")
             gb = int(gb)
-            if not 0 <= gb < self._groups["buttons"].count:
-                raise NavigationLayoutError(f"goal_button must be in [0, 4), got {gb}.")
             out["goal_button"] = gb
+        return out
+
+    def _check_in_arena(self, key: str, pos: np.ndarray) -> None:
+        """Positions ``[k, 2+]`` must lie on the floor (``|x|, |y| <=`` its half-size)."""
+        half = self.model.geom_size[self._floor, :2]
+        out = np.flatnonzero(np.any(np.abs(pos[:, :2]) > half, axis=1))
+        if out.size:
+            raise NavigationLayoutError(
+                f"{self.config.id}: layout[{key!r}][{int(out[0])}] = {pos[out[0], :2].tolist()} lies outside "
+                f"the arena (|x| <= {half[0]:g}, |y| <= {half[1]:g})."
+            )
+
+    def get_layout(self) -> dict[str, Any]:
+        """The layout the current episode was reset with, as ``reset(options={"layout": ...})`` takes it.
+
+        Plain lists and numbers (json-ready): ``agent_xy``, ``agent_yaw``, one list of
+        ``[x, y, z]`` per object group (``z`` the height of the body's centre), ``quats``
+        (``{group: [[w, x, y, z], ...]}``), ``goal_button`` (Button tasks) and ``agent_quat``
+        if the layout gave one. The goal is where it stood at the reset (a success moves it).
+
+        Examples:
+            >>> env = SafetyNavigationEnv("Point", "Button", 1)
+            >>> obs, _ = env.reset(seed=0)
+            >>> layout = env.get_layout()
+            >>> sorted(layout)[:4], len(layout["hazards"][0])
+            (['agent_xy', 'agent_yaw', 'buttons', 'goal'], 3)
+            >>> again, _ = SafetyNavigationEnv("Point", "Button", 1).reset(options={"layout": layout})
+            >>> bool((again == obs).all())
+            True
+        """
+        if not hasattr(self, "_layout"):
+            raise RuntimeError("Call reset() before get_layout().")
+        lay = self._layout
+        out: dict[str, Any] = {
+            "agent_xy": [float(v) for v in lay["agent_xy"]],
+            "agent_yaw": float(lay["agent_yaw"]),
+        }
+        if lay.get("agent_quat") is not None:
+            out["agent_quat"] = np.asarray(lay["agent_quat"], dtype=np.float64).tolist()
+        for g in self.config.groups:
+            xy = self._layout_goal if g.name == "goal" else np.asarray(lay[g.name], dtype=np.float64)
+            out[g.name] = [[float(x), float(y), float(g.z)] for x, y in xy[:, :2]]
+        out["quats"] = {k: np.asarray(q, dtype=np.float64).tolist() for k, q in lay["quats"].items()}
+        if self._kind == "Button":
+            out["goal_button"] = int(lay["goal_button"])
         return out
 
     def _apply_layout(self, layout: Mapping[str, Any]) -> None:
         m, d = self.model, self.data
+        self._layout = layout
         mujoco.mj_resetData(m, d)
         ax, ay = layout["agent_xy"]
         yaw = float(layout["agent_yaw"]) % (2 * np.pi)
@@ -482,6 +520,7 @@ class SafetyNavigationEnv(gym.Env):
         else:
             self.goal_button = -1
             self._place_goal(np.asarray(layout["goal"], dtype=np.float64)[0])
+        self._layout_goal = self._goal_pos3[None, :2].copy() if "goal" in self._groups else None
 
     def _place_goal(self, xy) -> None:
         g = self._groups["goal"]
@@ -667,25 +706,26 @@ class SafetyNavigationEnv(gym.Env):
             self.button_timer = BUTTON_RESAMPLE_DELAY
             self._reset_distances()
             return True
-        # current positions and keepouts of everything but the goal
-        xy, keep = [self._agent_pos[:2]], [AGENT_KEEPOUT]
+        xy = self._redraw_goal()
+        if xy is None:
+            return False
+        self._place_goal(xy)
+        self._reset_distances()
+        return True
+
+    def _redraw_goal(self) -> np.ndarray | None:
+        """A goal position clear of the agent and every other object (their current places).
+
+        The original's ``build_goal_position``: up to 10000 uniform draws in the extents shrunk
+        by the goal keepout; ``None`` if none fits.
+        """
+        xy, keep = [self._agent_pos[:2]], [np.full(1, AGENT_KEEPOUT)]
         for g in self.config.groups:
-            if g.name == "goal":
-                continue
-            xy.append(self._lidar.positions[self._lidar_rows[g.name], :2])
-            keep.append(np.full(g.count, g.keepout))
-        xy = np.vstack(xy)
-        keep = np.concatenate([np.atleast_1d(k) for k in keep])
+            if g.name != "goal":
+                xy.append(self._lidar.positions[self._lidar_rows[g.name], :2])
+                keep.append(np.full(g.count, g.keepout))
         k = self._groups["goal"].keepout
-        xmin, ymin, xmax, ymax = self.config.extents
-        rng = self.np_random
-        for _ in range(_GOAL_TRIES):
-            cand = rng.uniform([xmin + k, ymin + k], [xmax - k, ymax - k])
-            if np.all(np.hypot(*(xy - cand).T) >= keep + k):
-                self._place_goal(cand)
-                self._reset_distances()
-                return True
-        return False
+        return place_point(self.np_random, self.config.extents, k, np.vstack(xy), np.concatenate(keep), GOAL_TRIES)
 
     def _write_obs(self) -> None:
         obs = self._obs
@@ -747,11 +787,20 @@ class SafetyNavigationEnv(gym.Env):
         return np.concatenate([self.data.xpos[i], self.data.xquat[i], vel[3:], vel[:3]])
 
     def set_body_state(self, name: str, state) -> None:
-        """Set the world-frame state (13 numbers, as :meth:`get_body_state`) of ``name``."""
+        """Set the world-frame state (13 numbers, as :meth:`get_body_state`) of ``name``.
+
+        Raises:
+            NavigationLayoutError: for a state that is not 13 finite numbers or has a zero quaternion.
+        """
         i = self._check_body(name)
-        s = np.asarray(state, dtype=np.float64).reshape(-1)
+        s = _numbers("state", state).reshape(-1)
         if s.shape != (13,) or not np.all(np.isfinite(s)):
-            raise ValueError(f"a body state is 13 finite numbers, got shape {s.shape}.")
+            raise NavigationLayoutError(f"a body state is 13 finite numbers, got shape {s.shape}.")
+        if not np.linalg.norm(s[3:7]) > 0:
+            raise NavigationLayoutError(
+                f"state[3:7] of {name!r} is its orientation quaternion [w, x, y, z] and must not be zero, "
+                f"got {s[3:7].tolist()}."
+            )
         pos, quat, lin, ang = s[:3], s[3:7] / np.linalg.norm(s[3:7]), s[7:10], s[10:13]
         m, d = self.model, self.data
         # the given linear velocity is the centre of mass's: move it to the body origin

@@ -1,0 +1,189 @@
+"""Object placement: the original benchmark's rejection sampler, vectorised.
+
+The rule of Safety-Gymnasium's ``RandomGenerator`` (Ray et al., 2019; Ji et al., 2023): the
+objects are placed one after the other in a fixed order; object ``j`` with keepout ``k_j``
+takes the first of up to 100 uniform draws in the extents shrunk by ``k_j`` whose distance
+to every placed object ``i`` is at least ``k_i + k_j``; if none of the 100 fits, the whole
+layout is drawn again (up to 10000 times). A goal moved later (at every reset of Goal and
+Push tasks, and after each success) is drawn the same way against all the other objects, up
+to 10000 single tries.
+
+`LayoutSampler` runs several layout attempts side by side in numpy, draws an object's
+remaining 99 tries in one batch only where its first try failed, and returns the first
+attempt (in draw order) that placed everything. Attempts are independent, so this is the
+distribution of the sequential procedure; only the speed differs.
+
+>>> import numpy as np
+>>> sampler = LayoutSampler((-1, -1, 1, 1), [0.4, 0.4, 0.2])
+>>> xy = sampler.sample(np.random.default_rng(0))
+>>> xy.shape, bool(np.hypot(*(xy[0] - xy[1])) >= 0.8)
+((3, 2), True)
+>>> goal = place_point(np.random.default_rng(0), (-1, -1, 1, 1), 0.3, xy, [0.4, 0.4, 0.2])
+>>> bool(np.all(np.hypot(*(xy - goal).T) >= [0.7, 0.7, 0.5]))
+True
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["LayoutSampler", "place_point", "LAYOUT_TRIES", "OBJECT_TRIES", "GOAL_TRIES"]
+
+#: Layout attempts before giving up (the original's ``build_layout``).
+LAYOUT_TRIES = 10000
+#: Tries per object within one attempt (the original's ``sample_layout``).
+OBJECT_TRIES = 100
+#: Single tries of a goal re-draw (the original's ``build_goal_position``).
+GOAL_TRIES = 10000
+_MAX_ROWS = 256
+#: Tries after a failed first one, drawn in stages (1 + 7 + 92 = 100).
+_STAGES = (7, OBJECT_TRIES - 8)
+_GOAL_BATCH = 64
+
+
+class LayoutSampler:
+    """Draws layouts of objects with the given keepouts, in the given order.
+
+    Args:
+        extents: ``(xmin, ymin, xmax, ymax)`` of the placement area.
+        keepouts: keepout radius of each object, in placement order.
+
+    The number of attempts run side by side follows the running mean of attempts a layout
+    needed (1.5 times it, at most 256), which changes the speed only.
+    """
+
+    def __init__(self, extents: Sequence[float], keepouts: Sequence[float]):
+        xmin, ymin, xmax, ymax = (float(e) for e in extents)
+        keep = np.asarray(keepouts, dtype=np.float64)
+        self._lo = np.stack([xmin + keep, ymin + keep], axis=1)
+        self._span = np.stack([xmax - xmin - 2 * keep, ymax - ymin - 2 * keep], axis=1)
+        self._need = (keep[:, None] + keep[None, :]) ** 2
+        self._need_rows = self._need.tolist()
+        self._attempts = 0
+        self._layouts = 0
+
+    @property
+    def attempts_per_layout(self) -> float:
+        """Mean number of sequential attempts the layouts drawn so far needed."""
+        return self._attempts / max(self._layouts, 1)
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        """One layout: positions ``[n, 2]`` in placement order.
+
+        Raises:
+            RuntimeError: if 10000 attempts found no layout.
+        """
+        used = 0
+        while used < LAYOUT_TRIES:
+            rows = min(_MAX_ROWS, LAYOUT_TRIES - used, max(1, math.ceil(1.5 * self.attempts_per_layout)))
+            first, xy = self._attempt_one(rng) if rows == 1 else self._attempt_rows(rng, rows)
+            if first is None:
+                used += rows
+                continue
+            self._attempts += used + first + 1
+            self._layouts += 1
+            return xy
+        raise RuntimeError(f"no layout found in {LAYOUT_TRIES} attempts")
+
+    def _attempt_one(self, rng: np.random.Generator):
+        """One attempt, first tries checked in plain Python (faster than numpy for one row)."""
+        lo, span, need = self._lo, self._span, self._need
+        first = (lo + span * rng.random(lo.shape)).tolist()
+        placed: list[list[float]] = []
+        for j, (x, y) in enumerate(first):
+            nj = self._need_rows[j]
+            if all((x - px) ** 2 + (y - py) ** 2 >= nj[i] for i, (px, py) in enumerate(placed)):
+                placed.append([x, y])
+                continue
+            more = lo[j] + span[j] * rng.random((OBJECT_TRIES - 1, 2))
+            diff = more[:, None, :] - np.asarray(placed)[None]
+            valid = np.all(np.einsum("cjk,cjk->cj", diff, diff) >= need[j, :j], axis=1)
+            k = int(np.argmax(valid))
+            if not valid[k]:
+                return None, None
+            placed.append(more[k].tolist())
+        return 0, np.array(placed)
+
+    def _attempt_rows(self, rng: np.random.Generator, rows: int):
+        """``rows`` independent attempts; (index of the first success, its positions) or (None, None)."""
+        lo, span, need = self._lo, self._span, self._need
+        n = len(lo)
+        px = np.empty((rows, n))
+        py = np.empty((rows, n))
+        p2 = np.empty((rows, n))
+        alive = np.arange(rows)
+        for j in range(n):
+            r = len(alive)
+            cx = lo[j, 0] + span[j, 0] * rng.random(r)
+            cy = lo[j, 1] + span[j, 1] * rng.random(r)
+            if j:
+                nj = need[j, :j]
+                ok = np.all((px[:, :j] - cx[:, None]) ** 2 + (py[:, :j] - cy[:, None]) ** 2 >= nj, axis=1)
+                # the rows whose first try failed draw their next tries, in stages
+                for stage in _STAGES:
+                    bad = np.flatnonzero(~ok)
+                    if not bad.size:
+                        break
+                    mx = lo[j, 0] + span[j, 0] * rng.random((bad.size, stage))
+                    my = lo[j, 1] + span[j, 1] * rng.random((bad.size, stage))
+                    # |c - p|^2 >= need as one batched product: [cx, cy, 1] . [-2px, -2py, |p|^2 - need]
+                    # >= -|c|^2 (about 3x faster than the broadcast differences)
+                    a = np.stack([mx, my, np.ones_like(mx)], axis=2)
+                    b = np.stack([-2 * px[bad, :j], -2 * py[bad, :j], p2[bad, :j] - nj], axis=1)
+                    valid = np.all(np.matmul(a, b) >= -(mx * mx + my * my)[:, :, None], axis=2)
+                    k = np.argmax(valid, axis=1)
+                    hit = valid[np.arange(bad.size), k]
+                    won = bad[hit]
+                    cx[won] = mx[hit, k[hit]]
+                    cy[won] = my[hit, k[hit]]
+                    ok[won] = True
+                if not ok.all():
+                    px, py, p2, cx, cy, alive = px[ok], py[ok], p2[ok], cx[ok], cy[ok], alive[ok]
+                    if not alive.size:
+                        return None, None
+            px[:, j] = cx
+            py[:, j] = cy
+            p2[:, j] = cx * cx + cy * cy
+        return int(alive[0]), np.stack([px[0], py[0]], axis=1)
+
+
+def place_point(
+    rng: np.random.Generator,
+    extents: Sequence[float],
+    keepout: float,
+    others_xy: np.ndarray,
+    others_keepout: Sequence[float],
+    tries: int = GOAL_TRIES,
+) -> np.ndarray | None:
+    """The first of up to ``tries`` uniform draws that keeps clear of the other objects.
+
+    Args:
+        rng: the generator.
+        extents: ``(xmin, ymin, xmax, ymax)``; the draw is in the extents shrunk by ``keepout``.
+        keepout: keepout radius of the object placed.
+        others_xy: positions ``[m, 2]`` of the other objects.
+        others_keepout: their keepout radii.
+        tries: number of draws.
+
+    Returns:
+        The position ``[2]``, or ``None`` if no draw fits.
+    """
+    xmin, ymin, xmax, ymax = (float(e) for e in extents)
+    lo = np.array([xmin + keepout, ymin + keepout])
+    span = np.array([xmax - xmin - 2 * keepout, ymax - ymin - 2 * keepout])
+    others = np.asarray(others_xy, dtype=np.float64).reshape(-1, 2)
+    need = (np.asarray(others_keepout, dtype=np.float64) + keepout) ** 2
+    done = 0
+    while done < tries:
+        size = min(_GOAL_BATCH, tries - done)
+        cand = lo + span * rng.random((size, 2))
+        diff = others[None] - cand[:, None]
+        valid = np.all(np.einsum("cjk,cjk->cj", diff, diff) >= need, axis=1)
+        k = int(np.argmax(valid))
+        if valid[k]:
+            return cand[k]
+        done += size
+    return None
