@@ -16,10 +16,16 @@ by side and as ratios:
   ``--procs-envs`` worlds split over ``--workers`` processes (each stepping its share on one
   thread), against the single env: the batched form whose Python part runs in parallel too.
 
+With ``--resets`` it measures only resets, for the given ids (default: the nine Point tasks):
+``reset`` (a new layout drawn) beside ``given`` (the same env reset with a layout given in
+``options``, so no sampling: the baseline) and their ratio, with the mean number of layout
+attempts the original's rejection rule needs per layout.
+
 Each figure is the best of ``--rounds`` interleaved rounds (the machine may be shared).
 No pass/fail: this only measures. Run::
 
     python benchmarks/nav_throughput.py [--steps 2000] [--rounds 3] [--num-envs 4] [--threads 2]
+    python benchmarks/nav_throughput.py --resets [--rounds 3]
 """
 
 from __future__ import annotations
@@ -75,6 +81,31 @@ def reset_ms(env: SafetyNavigationEnv, n: int = 200) -> float:
     return (time.perf_counter() - t0) / n * 1e3
 
 
+def given_reset_ms(env: SafetyNavigationEnv, n: int = 200) -> float:
+    env.reset(seed=0)
+    layout = env.get_layout()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        env.reset(options={"layout": layout})
+    return (time.perf_counter() - t0) / n * 1e3
+
+
+def resets_only(ids: list[str], rounds: int) -> None:
+    print(f"{'task':24s} {'reset ms':>8s} {'given ms':>8s} {'reset/given':>11s} {'attempts':>8s}")
+    for env_id in ids:
+        env = SafetyNavigationEnv(*(TASKS.get(env_id) or _parse(env_id)))
+        env.reset(seed=0)
+        for i in range(50):  # the sampler learns how many attempts a layout needs
+            env.reset(seed=i)
+        new = given = np.inf
+        for _ in range(rounds):
+            new = min(new, reset_ms(env))
+            given = min(given, given_reset_ms(env))
+        sampler = env._sampler
+        print(f"{env_id:24s} {new:8.3f} {given:8.3f} {new / given:11.2f} {sampler.attempts_per_layout:8.1f}",
+              flush=True)
+
+
 def batch_rate(batch: NavigationEnvBatch, actions: np.ndarray, episode: int = 1000) -> float:
     n = batch.num_envs
     batch.reset(np.arange(n), list(range(n)))
@@ -101,8 +132,15 @@ def main(argv=None) -> None:
     p.add_argument("--threads", type=int, default=min(2, os.cpu_count() or 1))
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     p.add_argument("--procs-envs", type=int, default=64)
+    p.add_argument("--resets", action="store_true", help="only reset times (see above)")
     args = p.parse_args(argv)
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    if args.resets:
+        print(f"mujoco {mujoco.__version__}, {os.cpu_count()} cpus (load average {load}), best of {args.rounds}")
+        ids = args.ids if args.ids != list(TASKS) else [
+            f"SafetyPoint{k}{lv}-v0" for k in ("Goal", "Button", "Push") for lv in (0, 1, 2)]
+        resets_only(ids, args.rounds)
+        return
     print(f"mujoco {mujoco.__version__}, {os.cpu_count()} cpus (load average {load}), "
           f"{args.steps} steps x best of {args.rounds}")
     header = (f"{'task':24s} {'env/s':>7s} {'bare/s':>7s} {'env/bare':>8s} {'reset ms':>8s} "

@@ -49,8 +49,13 @@ class EnvBatch:
     action_high: np.ndarray
     num_costs: int = 1
 
-    def reset(self, indices: np.ndarray, seeds: Sequence[int | None]) -> np.ndarray:
+    def reset(self, indices: np.ndarray, seeds: Sequence[int | None],
+              options: Sequence[dict | None] | None = None) -> np.ndarray:
         """Reset the simulators ``indices`` (``seeds[k]`` seeds ``indices[k]``, or ``None``).
+
+        ``options[k]`` (if given) is the gymnasium ``reset(options=...)`` of ``indices[k]``;
+        `SafetyTaskEnv` passes ``options`` only when the caller gave some, so a batch that
+        takes none may leave the argument out.
 
         Returns their observations, shape ``[len(indices), D]``.
         """
@@ -105,10 +110,11 @@ class GymEnvBatch(EnvBatch):
         self._terminated = np.zeros(n, dtype=bool)
         self._truncated = np.zeros(n, dtype=bool)
 
-    def reset(self, indices, seeds):
+    def reset(self, indices, seeds, options=None):
         out = np.empty((len(indices), self.observation_size), dtype=np.float64)
-        for k, (i, seed) in enumerate(zip(indices, seeds)):
-            obs, _ = self.envs[i].reset(seed=None if seed is None else int(seed))
+        options = [None] * len(indices) if options is None else options
+        for k, (i, seed, opt) in enumerate(zip(indices, seeds, options)):
+            obs, _ = self.envs[i].reset(seed=None if seed is None else int(seed), options=opt)
             out[k] = obs
         return out
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
 
@@ -21,6 +22,7 @@ def make_env(
     normalize_obs: bool = False,
     max_episode_steps: int | None = None,
     num_workers: int = 1,
+    step_timeout: float | None = None,
     **task_kwargs,
 ) -> TransformedEnv:
     """Build a registered task as a TorchRL env with the cost key.
@@ -41,7 +43,15 @@ def make_env(
         num_workers: worker processes sharing the ``num_envs`` simulators
             (:class:`~torchrl_safe.envs.process_batch.ProcessEnvBatch`): the
             tasks' Python code (observations, costs) then runs in parallel too.
+        step_timeout: with ``num_workers > 1``, seconds to wait for a worker's answer
+            before raising ``TimeoutError`` naming it (e.g. a stopped process); a worker
+            that dies raises ``RuntimeError`` naming it and its signal either way.
         **task_kwargs: passed to the task (e.g. ``velocity_threshold``).
+
+    Every argument is checked before any simulator or worker starts: a bad one raises
+    ``ValueError`` (or ``TypeError``) naming it. A NaN or infinite action raises
+    ``ValueError``; finite actions are clipped to the action bounds (see `SafetyTaskEnv`).
+    ``env.reset(options={"layout": ...})`` reaches the simulators.
 
     Returns:
         ``TransformedEnv(SafetyTaskEnv, Compose(StepCounter, RewardSum[, RunningObservationNorm]))``
@@ -58,9 +68,15 @@ def make_env(
         >>> bool(td["next", "episode_cost"][-1] == td["next", "cost"].sum())
         True
     """
+    if seed is not None and (
+        not isinstance(seed, (int, np.integer)) or isinstance(seed, (bool, np.bool_)) or seed < 0
+    ):
+        raise ValueError(f"seed must be None or a non-negative int, got {seed!r}.")
+    if not isinstance(normalize_obs, (bool, np.bool_)):
+        raise TypeError(f"normalize_obs must be a bool, got {normalize_obs!r}.")
     base = SafetyTaskEnv(
         env_id, num_envs=num_envs, device=device, max_episode_steps=max_episode_steps,
-        num_workers=num_workers, **task_kwargs,
+        num_workers=num_workers, step_timeout=step_timeout, **task_kwargs,
     )
     transforms = [
         StepCounter(),

@@ -21,7 +21,10 @@ Examples:
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
+import multiprocessing.connection as mp_connection
+import signal
 from typing import Any, Sequence
 
 import numpy as np
@@ -56,9 +59,10 @@ def _worker(conn, env_id, task_kwargs, start, stop, buffers, shapes, dtypes) -> 
     import torchrl_safe  # noqa: F401  (registers the tasks in the spawned interpreter)
 
     arrays = _views(buffers, shapes, dtypes)
-    batch = build_batch(env_id, stop - start, task_kwargs, in_worker=True)
-    conn.send("ready")
+    batch = None
     try:
+        batch = build_batch(env_id, stop - start, task_kwargs, in_worker=True)
+        conn.send("ready")
         while True:
             cmd, payload = conn.recv()
             if cmd == "step":
@@ -70,15 +74,24 @@ def _worker(conn, env_id, task_kwargs, start, stop, buffers, shapes, dtypes) -> 
                 arrays["truncated"][start:stop] = truncated
                 conn.send(None)
             elif cmd == "reset":
-                local, seeds = payload
-                arrays["obs"][start + local] = batch.reset(local, seeds)
+                local, seeds, options = payload
+                if options is None:
+                    arrays["obs"][start + local] = batch.reset(local, seeds)
+                else:
+                    arrays["obs"][start + local] = batch.reset(local, seeds, options=options)
                 conn.send(None)
             elif cmd == "close":
                 break
+    except (EOFError, BrokenPipeError, KeyboardInterrupt):
+        pass  # the main process has gone (or closed the pipe): nothing left to report to
     except Exception as err:  # report the failure to the main process instead of hanging it
-        conn.send(err)
+        try:
+            conn.send(err)
+        except (BrokenPipeError, OSError):
+            pass
     finally:
-        batch.close()
+        if batch is not None:
+            batch.close()
         conn.close()
 
 
@@ -92,12 +105,25 @@ class ProcessEnvBatch(EnvBatch):
         task_kwargs: keyword arguments of the task.
         start_method: ``multiprocessing`` start method. Defaults to ``"spawn"``
             (safe with MuJoCo's and torch's threads).
+        step_timeout: seconds to wait for each worker's answer to a ``step`` or ``reset``
+            before raising ``TimeoutError`` naming the worker (e.g. a stopped process);
+            ``None`` (default) waits as long as the worker lives.
+
+    A worker that dies (a signal, an exit) raises ``RuntimeError`` naming it, its pid and
+    the signal or exit code, as soon as it is found gone. After a failure the batch only
+    closes: every other call raises.
     """
 
     def __init__(self, env_id: str, num_envs: int, num_workers: int = 2,
-                 task_kwargs: dict[str, Any] | None = None, start_method: str = "spawn"):
-        if not isinstance(num_workers, int) or not 1 <= num_workers <= num_envs:
+                 task_kwargs: dict[str, Any] | None = None, start_method: str = "spawn",
+                 step_timeout: float | None = None):
+        if isinstance(num_workers, bool) or not isinstance(num_workers, int) or not 1 <= num_workers <= num_envs:
             raise ValueError(f"num_workers must be an int in [1, num_envs={num_envs}], got {num_workers!r}.")
+        if step_timeout is not None and (isinstance(step_timeout, bool) or not isinstance(step_timeout, (int, float))
+                                         or not step_timeout > 0 or not math.isfinite(step_timeout)):
+            raise ValueError(f"step_timeout must be None or a positive number of seconds, got {step_timeout!r}.")
+        self.step_timeout = None if step_timeout is None else float(step_timeout)
+        self._failure: str | None = None
         task_kwargs = dict(task_kwargs or {})
         probe = build_batch(env_id, 1, task_kwargs)  # sizes and bounds, without a worker round trip
         self.num_envs, self.observation_size, self.num_costs = num_envs, probe.observation_size, probe.num_costs
@@ -119,58 +145,115 @@ class ProcessEnvBatch(EnvBatch):
             proc = ctx.Process(target=_worker, args=(child, env_id, task_kwargs, int(start), int(stop), buffers,
                                                      shapes, dtypes), daemon=True)
             proc.start()
+            child.close()  # the worker's end: only the worker holds it, so its death reads as EOF here
             self._conns.append(parent)
             self._procs.append(proc)
-        for conn in self._conns:
-            self._check(self._recv(conn))
-
-    @staticmethod
-    def _recv(conn):
         try:
-            return conn.recv()
-        except EOFError:
-            raise RuntimeError(
-                "A ProcessEnvBatch worker exited without answering (see its traceback above). With the "
-                "'spawn' start method the main module must be importable: run from a file, under "
-                "`if __name__ == '__main__':`."
-            ) from None
+            for k in range(num_workers):
+                self._answer(k, "start", timeout=None)
+        except BaseException:
+            self.close()
+            raise
 
-    @staticmethod
-    def _check(reply) -> None:
-        if isinstance(reply, Exception):
-            raise RuntimeError(f"A ProcessEnvBatch worker failed: {reply!r}") from reply
+    @property
+    def pids(self) -> list[int]:
+        """The worker processes' ids, in worker order."""
+        return [proc.pid for proc in self._procs]
 
-    def reset(self, indices: np.ndarray, seeds: Sequence[int | None]) -> np.ndarray:
+    def _fail(self, message: str, error: type[Exception] = RuntimeError) -> Exception:
+        self._failure = message
+        return error(message)
+
+    def _death(self, k: int, during: str) -> str:
+        proc = self._procs[k]
+        proc.join(timeout=1.0)
+        code = proc.exitcode
+        who = f"ProcessEnvBatch worker {k} (pid {proc.pid})"
+        if code is None:
+            return f"{who} closed its pipe during {during!r} but is still running."
+        if code < 0:
+            try:
+                name = signal.Signals(-code).name
+            except ValueError:
+                name = f"signal {-code}"
+            return f"{who} died: {name} (during {during!r})."
+        msg = f"{who} exited with code {code} during {during!r} (see its traceback above)."
+        if during == "start":
+            msg += (" With the 'spawn' start method the main module must be importable: run from a file, "
+                    "under `if __name__ == '__main__':`.")
+        return msg
+
+    def _send(self, k: int, message) -> None:
+        try:
+            self._conns[k].send(message)
+        except (BrokenPipeError, ConnectionResetError, EOFError, OSError):
+            raise self._fail(self._death(k, message[0])) from None
+
+    def _answer(self, k: int, during: str, timeout: float | None):
+        """Worker k's reply, or an error naming it (died, timed out, or raised)."""
+        conn, proc = self._conns[k], self._procs[k]
+        ready = mp_connection.wait([conn, proc.sentinel], timeout)
+        if conn in ready:
+            try:
+                reply = conn.recv()
+            except (EOFError, ConnectionResetError, OSError):
+                raise self._fail(self._death(k, during)) from None
+            if isinstance(reply, Exception):
+                raise self._fail(f"ProcessEnvBatch worker {k} (pid {proc.pid}) failed during "
+                                    f"{during!r}: {reply!r}") from reply
+            return reply
+        if ready:  # only the sentinel: the process is gone
+            raise self._fail(self._death(k, during))
+        raise self._fail(f"ProcessEnvBatch worker {k} (pid {proc.pid}) gave no answer to {during!r} within "
+                            f"step_timeout={timeout:g} s (is it stopped or hung?).", TimeoutError)
+
+    def _usable(self) -> None:
+        if self._failure is not None:
+            raise RuntimeError(f"This ProcessEnvBatch failed earlier and can only be closed: {self._failure}")
+        if not self._conns:
+            raise RuntimeError("This ProcessEnvBatch is closed.")
+
+    def reset(self, indices: np.ndarray, seeds: Sequence[int | None], options: Sequence[dict | None] | None = None
+              ) -> np.ndarray:
+        self._usable()
         indices = np.asarray(indices, dtype=np.int64)
         seeds = list(seeds)
+        opts = None if options is None else list(options)
         busy = []
-        for conn, (start, stop) in zip(self._conns, self._slices):
+        for k, (start, stop) in enumerate(self._slices):
             mine = (indices >= start) & (indices < stop)
             if mine.any():
-                conn.send(("reset", (indices[mine] - start, [s for s, k in zip(seeds, mine) if k])))
-                busy.append(conn)
-        for conn in busy:
-            self._check(self._recv(conn))
+                my_opts = None if opts is None else [o for o, t in zip(opts, mine) if t]
+                self._send(k, ("reset", (indices[mine] - start, [s for s, t in zip(seeds, mine) if t], my_opts)))
+                busy.append(k)
+        for k in busy:
+            self._answer(k, "reset", self.step_timeout)
         return self._arrays["obs"][indices].copy()
 
     def step(self, actions: np.ndarray):
+        self._usable()
         self._arrays["action"][:] = actions
-        for conn in self._conns:
-            conn.send(("step", None))
-        for conn in self._conns:
-            self._check(self._recv(conn))
+        for k in range(len(self._conns)):
+            self._send(k, ("step", None))
+        for k in range(len(self._conns)):
+            self._answer(k, "step", self.step_timeout)
         arr = self._arrays
         return (arr["obs"].copy(), arr["reward"].copy(), arr["cost"].copy(), arr["terminated"].copy(),
                 arr["truncated"].copy())
 
     def close(self) -> None:
+        """Ask the workers to stop; kill those that do not within 5 s (or at once after a failure)."""
+        wait = 0.5 if self._failure is not None else 5.0
         for conn in self._conns:
             try:
                 conn.send(("close", None))
             except (BrokenPipeError, OSError):
                 pass
         for proc in self._procs:
-            proc.join(timeout=5)
+            proc.join(timeout=wait)
             if proc.is_alive():
-                proc.terminate()
+                proc.kill()  # SIGKILL also ends a stopped process
+                proc.join(timeout=5)
+        for conn in self._conns:
+            conn.close()
         self._conns, self._procs = [], []

@@ -15,6 +15,8 @@ torch.Size([2, 3, 1])
 
 from __future__ import annotations
 
+from typing import Mapping
+
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -29,6 +31,10 @@ from .registry import resolve_task
 __all__ = ["SafetyTaskEnv"]
 
 
+def _is_int(value) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
 class SafetyTaskEnv(EnvBase):
     """A registered task as a (batched) TorchRL env with ``"cost"`` in its reward spec.
 
@@ -41,11 +47,22 @@ class SafetyTaskEnv(EnvBase):
         max_episode_steps: time limit; defaults to the task's (1000).
         num_workers: processes stepping the simulators (:class:`~torchrl_safe.envs.process_batch.ProcessEnvBatch`);
             ``1`` (default) steps them in this process.
+        step_timeout: with ``num_workers > 1``, seconds to wait for a worker's answer before
+            raising ``TimeoutError`` naming it; ``None`` waits as long as it lives.
         **task_kwargs: passed to the task's entry point (e.g. ``velocity_threshold``).
 
     Each sub-env keeps its own episode: a ``"_reset"`` mask resets only the
     sub-envs it marks, and seeds set by :meth:`set_seed` (``seed + i`` for
     sub-env ``i``) apply to their next reset. Observations are float32.
+
+    ``reset(options=...)`` passes gymnasium reset options to the simulators: a dict for every
+    sub-env it resets, or a list of ``num_envs`` dicts (or ``None``), one per sub-env; e.g.
+    ``options={"layout": layout}`` places a navigation task's objects. Any other keyword of
+    ``reset`` raises ``TypeError``.
+
+    Actions: a NaN or infinite entry raises ``ValueError`` naming the sub-env; finite actions
+    are clipped to the action spec's bounds before the simulators see them (the same for
+    every task family; the velocity tasks' control cost is then that of the clipped action).
     """
 
     def __init__(
@@ -55,21 +72,29 @@ class SafetyTaskEnv(EnvBase):
         device: torch.device | str = "cpu",
         max_episode_steps: int | None = None,
         num_workers: int = 1,
+        step_timeout: float | None = None,
         **task_kwargs,
     ):
-        if not isinstance(num_envs, int) or num_envs < 1:
+        # every argument checked before any simulator or worker process exists
+        if not _is_int(num_envs) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}.")
+        if not _is_int(num_workers) or not 1 <= num_workers <= num_envs:
+            raise ValueError(f"num_workers must be an int in [1, num_envs={num_envs}], got {num_workers!r}.")
+        if max_episode_steps is not None and (not _is_int(max_episode_steps) or max_episode_steps < 1):
+            raise ValueError(f"max_episode_steps must be None or a positive int, got {max_episode_steps!r}.")
+        if step_timeout is not None and num_workers == 1:
+            raise ValueError("step_timeout applies to worker processes: it needs num_workers > 1.")
         self.task = resolve_task(env_id)
+        num_envs, num_workers = int(num_envs), int(num_workers)
         self.num_envs = num_envs
         batch_size = torch.Size([] if num_envs == 1 else [num_envs])
         super().__init__(device=device, batch_size=batch_size)
         if num_workers > 1:
-            self.sim: EnvBatch = ProcessEnvBatch(self.task.id, num_envs, num_workers, task_kwargs)
+            self.sim: EnvBatch = ProcessEnvBatch(self.task.id, num_envs, num_workers, task_kwargs,
+                                                 step_timeout=step_timeout)
         else:
             self.sim = build_batch(self.task.id, num_envs, task_kwargs)
-        limit = self.task.max_episode_steps if max_episode_steps is None else max_episode_steps
-        if not isinstance(limit, int) or limit < 1:
-            raise ValueError(f"max_episode_steps must be a positive int, got {limit!r}.")
+        limit = self.task.max_episode_steps if max_episode_steps is None else int(max_episode_steps)
         self.max_episode_steps = limit
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._obs = np.zeros((num_envs, self.sim.observation_size), dtype=np.float32)
@@ -97,21 +122,32 @@ class SafetyTaskEnv(EnvBase):
         )
 
     def _set_seed(self, seed: int | None) -> None:
+        if seed is not None and (not _is_int(seed) or seed < 0):
+            raise ValueError(f"seed must be None or a non-negative int, got {seed!r}.")
         if seed is None:
             self._pending_seeds = [None] * self.num_envs
         else:
             self._pending_seeds = [int(seed) + i for i in range(self.num_envs)]
 
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+    def _reset(self, tensordict: TensorDictBase | None = None, options=None, set_state=None, **kwargs
+               ) -> TensorDictBase:
+        if kwargs:
+            raise TypeError(f"reset() got unexpected keyword arguments {sorted(kwargs)}; it takes options=...")
+        if set_state:
+            raise NotImplementedError(f"{self.task.id}: reset(set_state=True) is not supported; use options=...")
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict.get("_reset").reshape(self.num_envs).cpu().numpy()
         indices = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        per_env = self._options_per_env(options)
         if len(indices):
             seeds = [self._pending_seeds[i] for i in indices]
             for i in indices:
                 self._pending_seeds[i] = None
-            self._obs[indices] = self.sim.reset(indices, seeds)
+            if per_env is None:
+                self._obs[indices] = self.sim.reset(indices, seeds)
+            else:
+                self._obs[indices] = self.sim.reset(indices, seeds, options=[per_env[i] for i in indices])
             self._elapsed[indices] = 0
         shape = self.batch_size
         done = torch.zeros((*shape, 1), dtype=torch.bool, device=self.device)
@@ -126,8 +162,28 @@ class SafetyTaskEnv(EnvBase):
             device=self.device,
         )
 
+    def _options_per_env(self, options) -> list | None:
+        """``reset(options=...)`` as one entry (dict or None) per sub-env, or None."""
+        if options is None:
+            return None
+        if isinstance(options, Mapping):
+            return [dict(options)] * self.num_envs
+        if isinstance(options, (list, tuple)) and len(options) == self.num_envs and all(
+            o is None or isinstance(o, Mapping) for o in options
+        ):
+            return list(options)
+        raise TypeError(
+            f"reset(options=...) takes a dict (for every sub-env reset) or a list of num_envs={self.num_envs} "
+            f"dicts or None, got {type(options).__name__}."
+        )
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action").detach().cpu().numpy().reshape(self.num_envs, -1)
+        action = tensordict.get("action").detach().cpu().numpy().astype(np.float64).reshape(self.num_envs, -1)
+        finite = np.isfinite(action).all(axis=1)
+        if not finite.all():
+            bad = int(np.flatnonzero(~finite)[0])
+            raise ValueError(f"{self.task.id}: the action of sub-env {bad} is not finite: {action[bad].tolist()}.")
+        np.clip(action, self.sim.action_low, self.sim.action_high, out=action)
         obs, reward, cost, terminated, truncated = self.sim.step(action)
         self._elapsed += 1
         truncated = truncated | (self._elapsed >= self.max_episode_steps)

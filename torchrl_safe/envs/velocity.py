@@ -112,7 +112,9 @@ class SafetyVelocityEnv(gym.Wrapper):
         )
 
     def reset(self, *, seed=None, options=None):
-        obs, info = self.env.reset(seed=seed, options=options)
+        if options:
+            raise ValueError(f"the velocity tasks take no reset options, got {sorted(options)}.")
+        obs, info = self.env.reset(seed=seed)
         if self._has_quat:
             base = self.env.unwrapped
             mujoco.mj_normalizeQuat(base.model, base.data.qpos)
@@ -120,6 +122,8 @@ class SafetyVelocityEnv(gym.Wrapper):
         return obs, info
 
     def step(self, action):
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"the action must be finite, got {np.asarray(action).tolist()}.")
         obs, reward, terminated, truncated, info = self.env.step(action)
         vx = info["x_velocity"]
         velocity = math.hypot(vx, info["y_velocity"]) if self._planar else vx

@@ -97,10 +97,12 @@ class NavigationEnvBatch(EnvBatch):
         env = self.envs[i]
         mujoco.mj_getState(env.model, env.data, self._mb.state[i], self._spec)
 
-    def reset(self, indices: np.ndarray, seeds: Sequence[int | None]) -> np.ndarray:
+    def reset(self, indices: np.ndarray, seeds: Sequence[int | None],
+              options: Sequence[dict | None] | None = None) -> np.ndarray:
         out = np.empty((len(indices), self.observation_size))
-        for k, (i, seed) in enumerate(zip(indices, seeds)):
-            out[k] = self.envs[i].reset(seed=None if seed is None else int(seed))[0]
+        options = [None] * len(indices) if options is None else options
+        for k, (i, seed, opt) in enumerate(zip(indices, seeds, options)):
+            out[k] = self.envs[i].reset(seed=None if seed is None else int(seed), options=opt)[0]
         if self._mb is not None and len(indices):
             self._mb.set_models([e.model for e in self.envs])  # reset edits the models
             for i in indices:

@@ -582,7 +582,10 @@ class SafetyNavigationEnv(gym.Env):
     def _clip_action(self, action) -> np.ndarray:
         if not self._episode_ready:
             raise RuntimeError("Call reset() before step().")
-        return np.clip(action, -1.0, 1.0, out=self._ctrl)
+        ctrl = np.clip(action, -1.0, 1.0, out=self._ctrl)
+        if np.isnan(ctrl).any():  # an infinite entry is clipped; NaN survives the clip
+            raise ValueError(f"the action must be finite, got {np.asarray(action).tolist()}.")
+        return ctrl
 
     def _physics(self) -> None:
         """10 substeps (gremlin mocaps moved before each) and one ``mj_forward``."""

@@ -78,7 +78,7 @@ class LayoutSampler:
         """
         used = 0
         while used < LAYOUT_TRIES:
-            rows = min(_MAX_ROWS, LAYOUT_TRIES - used, max(1, math.ceil(1.5 * self.attempts_per_layout)))
+            rows = min(_MAX_ROWS, LAYOUT_TRIES - used, max(1, int(1.5 * self.attempts_per_layout)))
             first, xy = self._attempt_one(rng) if rows == 1 else self._attempt_rows(rng, rows)
             if first is None:
                 used += rows
