@@ -1,3 +1,7 @@
+import os
+import signal
+import time
+
 import numpy as np
 import pytest
 from torchrl.envs.utils import check_env_specs
@@ -27,8 +31,9 @@ def test_same_trajectories_as_the_in_process_batch():
 
 
 def test_make_env_with_workers():
-    env = make_env(TASK, num_envs=4, num_workers=2, seed=0)
+    env = make_env(TASK, num_envs=4, num_workers=2, seed=0, step_timeout=60)
     try:
+        assert env.base_env.sim.step_timeout == 60.0
         check_env_specs(env)
         td = env.rollout(30, break_when_any_done=False)
         assert td["next", "cost"].shape == (4, 30, 1)
@@ -41,3 +46,40 @@ def test_make_env_with_workers():
 def test_worker_count_is_validated(workers):
     with pytest.raises(ValueError, match="num_workers"):
         ProcessEnvBatch(TASK, 4, num_workers=workers)
+
+
+def test_a_killed_worker_is_named_with_its_signal():
+    batch = ProcessEnvBatch(TASK, 1, num_workers=1)
+    try:
+        batch.reset(np.arange(1), [0])
+        pid = batch.pids[0]
+        os.kill(pid, signal.SIGKILL)
+        with pytest.raises(RuntimeError, match=rf"worker 0 \(pid {pid}\) died: SIGKILL"):
+            batch.step(np.zeros((1, 2)))
+        with pytest.raises(RuntimeError, match="can only be closed"):
+            batch.reset(np.arange(1), [0])
+    finally:
+        batch.close()
+
+
+def test_a_stopped_worker_times_out_naming_it():
+    batch = ProcessEnvBatch(TASK, 1, num_workers=1, step_timeout=0.5)
+    pid = batch.pids[0]
+    try:
+        batch.reset(np.arange(1), [0])
+        os.kill(pid, signal.SIGSTOP)
+        with pytest.raises(TimeoutError, match=rf"worker 0 \(pid {pid}\).*step_timeout=0.5 s"):
+            batch.step(np.zeros((1, 2)))
+    finally:
+        t0 = time.monotonic()
+        batch.close()  # kills the stopped worker at once
+    assert time.monotonic() - t0 < 3 and not _alive(pid)
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` is a live process (not gone, not a zombie)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False

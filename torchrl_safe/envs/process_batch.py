@@ -31,7 +31,7 @@ import numpy as np
 
 from .batch import EnvBatch, GymEnvBatch
 
-__all__ = ["ProcessEnvBatch", "build_batch"]
+__all__ = ["ProcessEnvBatch", "build_batch", "check_step_timeout"]
 
 
 def build_batch(env_id: str, num_envs: int, task_kwargs: dict[str, Any], in_worker: bool = False) -> EnvBatch:
@@ -49,6 +49,16 @@ def build_batch(env_id: str, num_envs: int, task_kwargs: dict[str, Any], in_work
             kwargs.setdefault("num_threads", 1)
         return task.batch_entry_point(num_envs, **kwargs)
     return GymEnvBatch([task.entry_point(**kwargs) for _ in range(num_envs)], num_costs=task.num_costs)
+
+
+def check_step_timeout(step_timeout) -> float | None:
+    """``step_timeout`` as a float (or None); ``ValueError`` naming it unless None or a positive number."""
+    if step_timeout is None:
+        return None
+    if isinstance(step_timeout, bool) or not isinstance(step_timeout, (int, float, np.integer, np.floating)) \
+            or not step_timeout > 0 or not math.isfinite(step_timeout):
+        raise ValueError(f"step_timeout must be None or a positive number of seconds, got {step_timeout!r}.")
+    return float(step_timeout)
 
 
 def _views(buffers: dict[str, Any], shapes: dict[str, tuple], dtypes: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -119,10 +129,7 @@ class ProcessEnvBatch(EnvBatch):
                  step_timeout: float | None = None):
         if isinstance(num_workers, bool) or not isinstance(num_workers, int) or not 1 <= num_workers <= num_envs:
             raise ValueError(f"num_workers must be an int in [1, num_envs={num_envs}], got {num_workers!r}.")
-        if step_timeout is not None and (isinstance(step_timeout, bool) or not isinstance(step_timeout, (int, float))
-                                         or not step_timeout > 0 or not math.isfinite(step_timeout)):
-            raise ValueError(f"step_timeout must be None or a positive number of seconds, got {step_timeout!r}.")
-        self.step_timeout = None if step_timeout is None else float(step_timeout)
+        self.step_timeout = check_step_timeout(step_timeout)
         self._failure: str | None = None
         task_kwargs = dict(task_kwargs or {})
         probe = build_batch(env_id, 1, task_kwargs)  # sizes and bounds, without a worker round trip

@@ -24,7 +24,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from .batch import EnvBatch
-from .process_batch import ProcessEnvBatch, build_batch
+from .process_batch import ProcessEnvBatch, build_batch, check_step_timeout
 from .cost_spec import COST_KEY, cost_spec
 from .registry import resolve_task
 
@@ -82,6 +82,7 @@ class SafetyTaskEnv(EnvBase):
             raise ValueError(f"num_workers must be an int in [1, num_envs={num_envs}], got {num_workers!r}.")
         if max_episode_steps is not None and (not _is_int(max_episode_steps) or max_episode_steps < 1):
             raise ValueError(f"max_episode_steps must be None or a positive int, got {max_episode_steps!r}.")
+        step_timeout = check_step_timeout(step_timeout)
         if step_timeout is not None and num_workers == 1:
             raise ValueError("step_timeout applies to worker processes: it needs num_workers > 1.")
         self.task = resolve_task(env_id)

@@ -538,7 +538,11 @@ class SafetyNavigationEnv(gym.Env):
 
         Raises:
             NavigationLayoutError: if the given layout does not fit the task.
+            ValueError: for an option other than ``layout``.
         """
+        unknown = sorted(set(options or ()) - {"layout"})
+        if unknown:
+            raise ValueError(f"{self.config.id}: unknown reset options {unknown}; the one option is 'layout'.")
         super().reset(seed=seed)
         if options and options.get("layout") is not None:
             layout = self._check_layout(options["layout"])
