@@ -106,13 +106,17 @@ def test_the_package_has_no_import_cycles():
 
 def test_the_command_line_answers_without_importing_torch():
     code = ("import sys; from torchrl_safe.cli import main\n"
-            "for argv in (['--version'], ['--help'], ['train', '--help'], ['train', '--total-steps', 'abc']):\n"
+            "for argv in (['--version'], ['--help'], ['train', '--help'], ['train', '--total-steps', 'abc'],\n"
+            "             ['train', '--out', 'x', '--set', 'pid_kp=abc'], ['train', '--out', 'x', '--set', 'nope=1']):\n"
             "    try:\n        main(argv)\n    except SystemExit:\n        pass\n"
             "print('torch' in sys.modules, 'torchrl' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "False False", out.stdout
     assert "torchrl-safe " in out.stdout and "(omnisafe preset: 20000)" in out.stdout  # --version; the defaults
-    assert out.stderr.strip() == "torchrl-safe train: error: argument --total-steps: invalid int value: 'abc'"
+    assert out.stderr.strip().splitlines() == [
+        "torchrl-safe train: error: argument --total-steps: invalid int value: 'abc'",
+        "torchrl-safe train: error: pid_kp expects a number, got 'abc'.",
+        "torchrl-safe train: error: 'nope' is not a config field (torchrl-safe train --help lists them)."]
 
 
 # -- checkpoints ------------------------------------------------------------------------------

@@ -94,18 +94,19 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, list[str]]:
 
 
 def _run_train(args) -> int:
-    from ..recipes.loop import OnPolicyRun, epoch_line
-
     if args.resume and args.overwrite:
         raise ValueError("--resume and --overwrite exclude each other.")
+    if args.resume and args.preset is not None:
+        raise ValueError("--resume continues the run as configured: --preset cannot change it.")
+    # the command line is checked in full before torch is imported
+    given = _given(args) if args.resume else None
+    cfg, notes = (None, []) if args.resume else config_from_args(args)
+    from ..recipes.loop import OnPolicyRun, epoch_line
+
     if args.resume:
-        if args.preset is not None:
-            raise ValueError("--resume continues the run as configured: --preset cannot change it.")
-        given = _given(args)
         run = OnPolicyRun.resume(args.out, total_steps=given.pop("total_steps", None), progress=not args.no_progress,
                                  expect=given)
     else:
-        cfg, notes = config_from_args(args)
         for note in notes:
             print(f"note: {note}")
         run = OnPolicyRun(cfg, args.out, progress=not args.no_progress, overwrite=args.overwrite)
