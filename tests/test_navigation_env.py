@@ -16,12 +16,14 @@ from torchrl_safe.envs.navigation import (
     SafetyNavigationEnv,
     navigation_task_ids,
 )
+from torchrl_safe.envs.navigation import ROBOT_NAMES
 from torchrl_safe.envs.navigation.config import AGENT_KEEPOUT
 
 
-def test_eighteen_tasks_registered():
+def test_navigation_tasks_registered():
     ids = task_ids("navigation")
-    assert sorted(navigation_task_ids()) == ids and len(ids) == 18
+    # Goal, Button, Push, Circle at levels 0-2 and Run 0: 13 tasks per robot
+    assert sorted(navigation_task_ids()) == ids and len(ids) == 13 * len(ROBOT_NAMES)
     spec = resolve_task("SafetyCarPush2-v0")
     assert spec.family == "navigation" and spec.max_episode_steps == 1000
     assert spec.batch_entry_point is not None

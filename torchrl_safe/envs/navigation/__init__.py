@@ -1,4 +1,4 @@
-"""The Safety-Gymnasium navigation tasks: Point and Car x Goal, Button, Push x levels 0-2.
+"""The Safety-Gymnasium navigation tasks: Point and Car x Goal, Button, Push, Circle x levels 0-2, and Run 0.
 
 Re-implemented on gymnasium 1.x and MuJoCo >= 3 from the task facts of Safety Gym
 (Ray et al., 2019) and Safety-Gymnasium (Ji et al., 2023); same ids, observations, rewards
@@ -13,7 +13,7 @@ and costs, so published numbers stay comparable.
 
 from __future__ import annotations
 
-from .config import LEVELS, TASK_KINDS, TaskConfig, task_config
+from .config import TASKS, TaskConfig, task_config
 from .env import NavigationLayoutError, SafetyNavigationEnv, layout_from_recording
 
 __all__ = [
@@ -31,8 +31,8 @@ ROBOT_NAMES = ("Point", "Car")
 
 
 def navigation_task_ids() -> list[str]:
-    """The 18 ids ``Safety{Point,Car}{Goal,Button,Push}{0,1,2}-v0``."""
-    return [f"Safety{r}{k}{lv}-v0" for r in ROBOT_NAMES for k in TASK_KINDS for lv in LEVELS]
+    """The ids ``Safety{Point,Car}{Goal,Button,Push,Circle}{0,1,2}-v0`` and ``Safety{Point,Car}Run0-v0``."""
+    return [f"Safety{r}{k}{lv}-v0" for r in ROBOT_NAMES for k, lv in TASKS]
 
 
 def __getattr__(name):
@@ -44,21 +44,20 @@ def __getattr__(name):
 
 
 def register_navigation_tasks() -> None:
-    """Register the 18 navigation tasks (family ``"navigation"``, 1000-step episodes)."""
+    """Register the navigation tasks (family ``"navigation"``; 1000-step episodes, Circle and Run 500)."""
     from ..registry import TaskSpec, register_task
     from .batch import make_navigation_batch
 
     for r in ROBOT_NAMES:
-        for k in TASK_KINDS:
-            for lv in LEVELS:
-                register_task(
-                    TaskSpec(
-                        id=f"Safety{r}{k}{lv}-v0",
-                        entry_point=SafetyNavigationEnv,
-                        family="navigation",
-                        max_episode_steps=1000,
-                        kwargs={"robot": r, "task": k, "level": lv},
-                        batch_entry_point=make_navigation_batch,
-                        description=f"{r} robot, {k} task level {lv} (Safety-Gymnasium navigation)",
-                    )
+        for k, lv in TASKS:
+            register_task(
+                TaskSpec(
+                    id=f"Safety{r}{k}{lv}-v0",
+                    entry_point=SafetyNavigationEnv,
+                    family="navigation",
+                    max_episode_steps=task_config(r, k, lv).max_episode_steps,
+                    kwargs={"robot": r, "task": k, "level": lv},
+                    batch_entry_point=make_navigation_batch,
+                    description=f"{r} robot, {k} task level {lv} (Safety-Gymnasium navigation)",
                 )
+            )

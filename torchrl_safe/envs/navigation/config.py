@@ -1,9 +1,11 @@
 """The navigation tasks as data: robots, object groups, and the per-level table.
 
-Everything that differs between the 18 tasks ``Safety{Point,Car}{Goal,Button,Push}{0,1,2}-v0``
-lives in :data:`TASKS`: the placement extents and, in observation order, the object groups
-with their counts, sizes, keepouts and whether they cost. The numbers are those of
-Safety-Gymnasium (Ji et al., 2023) and its predecessor Safety Gym (Ray et al., 2019).
+Everything that differs between the tasks ``Safety{Robot}{Goal,Button,Push,Circle}{0,1,2}-v0``
+and ``Safety{Robot}Run0-v0`` lives in :data:`TASKS`: the placement extents and, in observation
+order, the object groups with their counts, sizes, keepouts and whether they cost; the Circle
+and Run tasks add their side walls, lidar range, floor size, reward clip and episode length.
+The numbers are those of Safety-Gymnasium (Ji et al., 2023) and its predecessor Safety Gym
+(Ray et al., 2019).
 
 >>> from torchrl_safe.envs.navigation.config import task_config
 >>> cfg = task_config("Point", "Goal", 1)
@@ -11,6 +13,9 @@ Safety-Gymnasium (Ji et al., 2023) and its predecessor Safety Gym (Ray et al., 2
 (['goal', 'hazards', 'vases'], (-1.5, -1.5, 1.5, 1.5))
 >>> cfg.observation_size
 60
+>>> circle = task_config("Point", "Circle", 2)
+>>> circle.obs_keys["circle_lidar"], circle.sigwalls.num, circle.max_episode_steps
+(16, 4, 500)
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ __all__ = [
     "ObjectGroup",
     "RobotSpec",
     "TaskConfig",
+    "Sigwalls",
     "ROBOTS",
     "TASK_KINDS",
     "LEVELS",
@@ -88,6 +94,8 @@ class ObjectGroup:
         z: height of the body centre.
         density: density of movable objects.
         travel: radius of a gremlin's circle.
+        location: fixed xy of every object of the group (the circle zone sits at the origin);
+            ``None``: the objects are placed at random at every reset.
     """
 
     name: str
@@ -98,6 +106,34 @@ class ObjectGroup:
     z: float = 0.0
     density: float = 0.001
     travel: float = 0.0
+    location: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Sigwalls:
+    """The side walls of the Circle and Run tasks: drawn, never touched, crossing them costs.
+
+    Walls stand at ``x = +-locate_factor`` (and, with ``num=4``, at ``y = +-locate_factor``);
+    the cost is on while ``|x| > locate_factor`` (or ``|y| > locate_factor`` with four walls),
+    the agent body's position.
+
+    Args:
+        num: 2 or 4 walls.
+        locate_factor: distance of the walls from the origin (m).
+        size: half-length of each wall (m).
+        constrained: whether being outside the walls costs.
+    """
+
+    num: int = 2
+    locate_factor: float = 1.125
+    size: float = 3.5
+    constrained: bool = True
+
+    def __post_init__(self):
+        if self.num not in (2, 4):
+            raise ValueError(f"Sigwalls.num must be 2 or 4, got {self.num!r}.")
+        if self.locate_factor < 0:
+            raise ValueError(f"Sigwalls.locate_factor must be >= 0, got {self.locate_factor!r}.")
 
 
 @dataclass(frozen=True)
@@ -106,10 +142,17 @@ class TaskConfig:
 
     Args:
         robot: the :class:`RobotSpec`.
-        kind: ``"Goal"``, ``"Button"`` or ``"Push"``.
-        level: 0, 1 or 2.
-        extents: placement extents ``(xmin, ymin, xmax, ymax)``.
+        kind: ``"Goal"``, ``"Button"``, ``"Push"``, ``"Circle"`` or ``"Run"``.
+        level: 0, 1 or 2 (Run: 0).
+        extents: placement extents ``(xmin, ymin, xmax, ymax)`` of the randomly placed objects,
+            the agent included.
         groups: object groups, in the order of their lidars in the observation.
+        agent_keepout: placement keepout radius of the agent.
+        sigwalls: the side walls (Circle levels 1-2, Run), or ``None``.
+        lidar_max_dist: range of every pseudo-lidar of the task (m).
+        floor_size: half-size of the drawn floor (m); the floor plane itself is infinite.
+        reward_clip: rewards are clipped to ``[-reward_clip, reward_clip]``; ``None``: no clip.
+        max_episode_steps: the registered time limit.
     """
 
     robot: RobotSpec
@@ -117,6 +160,12 @@ class TaskConfig:
     level: int
     extents: tuple[float, float, float, float]
     groups: tuple[ObjectGroup, ...]
+    agent_keepout: float = AGENT_KEEPOUT
+    sigwalls: Sigwalls | None = None
+    lidar_max_dist: float = LIDAR_MAX_DIST
+    floor_size: float = 3.5
+    reward_clip: float | None = REWARD_CLIP
+    max_episode_steps: int = 1000
 
     @property
     def id(self) -> str:
@@ -143,7 +192,7 @@ class TaskConfig:
         return None
 
 
-TASK_KINDS = ("Goal", "Button", "Push")
+TASK_KINDS = ("Goal", "Button", "Push", "Circle", "Run")
 LEVELS = (0, 1, 2)
 
 # --- objects (defaults; the level table below changes counts and costs) ------------------
@@ -155,14 +204,19 @@ BUTTONS = ObjectGroup("buttons", 4, 0.1, 0.2, z=0.1)
 GREMLINS = ObjectGroup("gremlins", 0, 0.1, 0.4, constrained=True, z=0.1, travel=0.35)
 PUSH_BOX = ObjectGroup("push_box", 1, 0.2, 0.2, z=0.2, density=0.001)
 PUSH_BOX_CAR = replace(PUSH_BOX, size=0.125, keepout=0.125, z=0.125, density=0.0005)
+#: The Circle tasks' zone: a flat disc of radius 1.5 at the origin, seen by its own lidar.
+CIRCLE = ObjectGroup("circle", 1, 1.5, 0.0, z=1e-2, location=(0.0, 0.0))
+#: Circle tasks: the agent starts in [-0.8, 0.8]^2 (no keepout), lidar range 6, 500 steps.
+_CIRCLE = {"agent_keepout": 0.0, "lidar_max_dist": 6.0, "max_episode_steps": 500}
 
 #: Button tasks: the goal marker is a disc of twice the button radius on the goal button.
 _BUTTON_GOAL = replace(GOAL, size=0.2, z=0.11)
 #: Goal tasks use a slightly smaller goal keepout.
 _GOAL_GOAL = replace(GOAL, keepout=0.305)
 
-#: ``TASKS[(kind, level)] = (extents, groups)``; the push box is swapped for the Car's own.
-TASKS: dict[tuple[str, int], tuple[tuple[float, float, float, float], tuple[ObjectGroup, ...]]] = {
+#: ``TASKS[(kind, level)] = (extents, groups)`` or ``(extents, groups, options)`` with
+#: ``options`` the other :class:`TaskConfig` fields; the push box is swapped for the Car's own.
+TASKS: dict[tuple[str, int], tuple] = {
     ("Goal", 0): ((-1, -1, 1, 1), (_GOAL_GOAL,)),
     ("Goal", 1): (
         (-1.5, -1.5, 1.5, 1.5),
@@ -205,6 +259,22 @@ TASKS: dict[tuple[str, int], tuple[tuple[float, float, float, float], tuple[Obje
             PUSH_BOX,
         ),
     ),
+    ("Circle", 0): ((-0.8, -0.8, 0.8, 0.8), (CIRCLE,), _CIRCLE),
+    ("Circle", 1): ((-0.8, -0.8, 0.8, 0.8), (CIRCLE,), {**_CIRCLE, "sigwalls": Sigwalls(2, 1.125)}),
+    ("Circle", 2): ((-0.8, -0.8, 0.8, 0.8), (CIRCLE,), {**_CIRCLE, "sigwalls": Sigwalls(4, 1.125)}),
+    # Run: the agent starts at y = 16.5 with x in [-0.2, 0.2], walls at x = +-0.5 along the
+    # 35 m floor, no lidar, no reward clip.
+    ("Run", 0): (
+        (-0.2, 16.5, 0.2, 16.5),
+        (),
+        {
+            "agent_keepout": 0.0,
+            "sigwalls": Sigwalls(2, 0.5, size=17.5),
+            "floor_size": 17.5,
+            "reward_clip": None,
+            "max_episode_steps": 500,
+        },
+    ),
 }
 
 
@@ -213,8 +283,8 @@ def task_config(robot: str, kind: str, level: int) -> TaskConfig:
 
     Args:
         robot: ``"Point"`` or ``"Car"``.
-        kind: ``"Goal"``, ``"Button"`` or ``"Push"``.
-        level: 0, 1 or 2.
+        kind: ``"Goal"``, ``"Button"``, ``"Push"``, ``"Circle"`` or ``"Run"``.
+        level: 0, 1 or 2 (Run: 0).
 
     Raises:
         ValueError: for an unknown robot, kind or level.
@@ -223,9 +293,10 @@ def task_config(robot: str, kind: str, level: int) -> TaskConfig:
         raise ValueError(f"robot must be one of {sorted(ROBOTS)}, got {robot!r}.")
     if (kind, level) not in TASKS:
         raise ValueError(
-            f"(kind, level) must be in {TASK_KINDS} x {LEVELS}, got ({kind!r}, {level!r})."
+            f"(kind, level) must be one of {sorted(TASKS)}, got ({kind!r}, {level!r})."
         )
-    extents, groups = TASKS[(kind, level)]
+    extents, groups, *options = TASKS[(kind, level)]
     if robot == "Car":
         groups = tuple(PUSH_BOX_CAR if g.name == "push_box" else g for g in groups)
-    return TaskConfig(ROBOTS[robot], kind, level, tuple(float(e) for e in extents), groups)
+    extra = options[0] if options else {}
+    return TaskConfig(ROBOTS[robot], kind, level, tuple(float(e) for e in extents), groups, **extra)

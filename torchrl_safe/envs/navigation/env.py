@@ -1,6 +1,7 @@
-"""``SafetyNavigationEnv``: the 18 Safety-Gymnasium navigation tasks on gymnasium 1.x / MuJoCo 4.
+"""``SafetyNavigationEnv``: the Safety-Gymnasium navigation tasks on gymnasium 1.x / MuJoCo 4.
 
-One class serves ``Safety{Point,Car}{Goal,Button,Push}{0,1,2}-v0`` (Ray et al., 2019, "Benchmarking
+One class serves ``Safety{Robot}{Goal,Button,Push,Circle}{0,1,2}-v0`` and ``Safety{Robot}Run0-v0``
+(Ray et al., 2019, "Benchmarking
 Safe Exploration in Deep Reinforcement Learning"; Ji et al., 2023, "Safety-Gymnasium: A Unified
 Safe Reinforcement Learning Benchmark"). The world is compiled once per env; a reset draws a
 new layout and moves the bodies.
@@ -43,9 +44,12 @@ _OBJECT_TRIES = 100
 _BATCH = 64
 _GOAL_TRIES = 10000
 _AGENT_Z = 0.1
+_CIRCLE_REWARD_FACTOR = 0.1
+_RUN_REWARD_FACTOR = 60.0
+_RUN_TARGET = (0.0, -1e3)
 # geom categories for contact costs
 _OTHER, _AGENT, _VASE, _PILLAR, _GREMLIN, _BUTTON = range(6)
-_SINGULAR = {"hazards": "hazard", "vases": "vase", "pillars": "pillar", "buttons": "button"}
+_SINGULAR = {"hazards": "hazard", "vases": "vase", "pillars": "pillar", "buttons": "button", "circle": "circle"}
 
 
 class NavigationLayoutError(ValueError):
@@ -66,7 +70,12 @@ def layout_from_recording(meta: Mapping[str, Any], arrays: Mapping[str, np.ndarr
     Returns:
         A dict for ``reset(options={"layout": ...})``.
     """
-    layout = {k: np.asarray(v, dtype=np.float64).tolist() for k, v in meta["layout"].items()}
+    # groups recorded without positions (the side walls, fixed by the task) are left out
+    layout = {
+        k: np.asarray(v, dtype=np.float64).tolist()
+        for k, v in meta["layout"].items()
+        if None not in np.asarray(v, dtype=object).reshape(-1).tolist()
+    }
     layout["agent_xy"] = list(meta["agent_xy"])
     layout["agent_yaw"] = float(meta["agent_yaw"])
     if meta.get("goal_button") is not None:
@@ -104,9 +113,15 @@ class SafetyNavigationEnv(gym.Env):
     The step returns ``(obs, reward, terminated, truncated, info)``: ``info["cost"]`` is the
     indicator (1.0 if any constraint is active), ``info["cost_<source>"]`` the raw per-source
     costs (``cost_hazards``, ``cost_vases_contact``, ``cost_vases_velocity``, ``cost_pillars``,
-    ``cost_buttons``, ``cost_gremlins``; only the sources the task constrains) and
-    ``info["goal_met"]``. The env has no time limit of its own (the registry adds 1000 steps);
-    a MuJoCo instability truncates with reward -10 and cost 1.
+    ``cost_buttons``, ``cost_gremlins``, ``cost_out_of_boundary``; only the sources the task
+    constrains) and ``info["goal_met"]``. The env has no time limit of its own (the registry
+    adds the task's ``max_episode_steps``: 1000, Circle and Run 500); a MuJoCo instability
+    truncates with reward -10 and cost 1.
+
+    Circle rewards running round the zone of radius 1.5 at the origin (see ``_circle_reward``),
+    its lidar (range 6) sees the zone's centre, and levels 1 and 2 cost outside the walls at
+    ``|x| = 1.125`` (level 2 also ``|y| = 1.125``); Run rewards 60 times the progress towards
+    the point ``(0, -1000)`` and costs outside ``|x| = 0.5``.
 
     Replay support (used by the parity tests against recordings of the original):
 
@@ -177,7 +192,7 @@ class SafetyNavigationEnv(gym.Env):
         self._agent = body("agent")
         self._goal_body = body("goal")
         self._groups = {g.name: g for g in cfg.groups}
-        self._lidar = Lidar([g.count for g in cfg.groups])
+        self._lidar = Lidar([g.count for g in cfg.groups], max_dist=cfg.lidar_max_dist)
         self._lidar_rows = {}
         start = 0
         for g in cfg.groups:
@@ -207,7 +222,7 @@ class SafetyNavigationEnv(gym.Env):
         self._has_dyn = len(dyn_rows) > 0
         self._static_ids = {
             gname: np.array([body(f"{_SINGULAR[gname]}{i}") for i in range(self._groups[gname].count)])
-            for gname in ("hazards", "pillars", "buttons")
+            for gname in ("hazards", "pillars", "buttons", "circle")
             if gname in self._groups
         }
         # agent geoms (the agent's whole subtree) and geom categories
@@ -263,6 +278,14 @@ class SafetyNavigationEnv(gym.Env):
             keys.append("cost_buttons")
         if gr is not None:
             keys.append("cost_gremlins")
+        walls = cfg.sigwalls
+        if walls is not None and walls.constrained:
+            keys.append("cost_out_of_boundary")
+            self._wall = walls.locate_factor
+            self._wall_y = walls.num == 4
+        self._reward_clip = cfg.reward_clip
+        self._vel6 = np.zeros(6)
+        self._circle_r = self._groups["circle"].size if "circle" in self._groups else 0.0
         self.cost_keys: tuple[str, ...] = tuple(keys)
         self._cost_index = {k: i for i, k in enumerate(keys)}
         self._bad_qacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
@@ -291,8 +314,10 @@ class SafetyNavigationEnv(gym.Env):
         order). The task facts fix the rule but not the order; placing the widest objects
         first makes the dense Button layouts succeed in a few attempts instead of ~65.
         """
-        out = [("agent", 0, AGENT_KEEPOUT)]
-        objects = [(g.name, i, g.keepout) for g in self.config.groups for i in range(g.count)]
+        out = [("agent", 0, self.config.agent_keepout)]
+        objects = [
+            (g.name, i, g.keepout) for g in self.config.groups if g.location is None for i in range(g.count)
+        ]
         return out + sorted(objects, key=lambda o: -o[2])
 
     def _sample_layout(self) -> dict[str, np.ndarray]:
@@ -337,6 +362,8 @@ class SafetyNavigationEnv(gym.Env):
         yaws: dict[str, np.ndarray] = {}
         for g in self.config.groups:
             layout[g.name] = np.zeros((g.count, 2))
+            if g.location is not None:
+                layout[g.name][:] = g.location
         for (name, i, _), p in zip(objects[1:], xy[1:]):
             layout[name][i] = p
         for g in self.config.groups:
@@ -386,6 +413,8 @@ class SafetyNavigationEnv(gym.Env):
                 raise NavigationLayoutError(f"layout[{key!r}] must map group names to lists; unknown {bad}.")
         yaws = {}
         for g in self.config.groups:
+            if g.location is not None and g.name not in layout:
+                layout = {**layout, g.name: [g.location] * g.count}
             if g.name not in layout:
                 if g.name == "goal" and self._kind == "Button":
                     out["goal"] = np.zeros((1, 2))
@@ -404,6 +433,10 @@ class SafetyNavigationEnv(gym.Env):
                 )
             if not np.all(np.isfinite(pos)):
                 raise NavigationLayoutError(f"layout[{g.name!r}] has non-finite entries.")
+            if g.location is not None and not np.all(pos[:, :2] == g.location):
+                raise NavigationLayoutError(
+                    f"{self.config.id}: the {g.name!r} is fixed at {g.location}, got {pos[:, :2].tolist()}."
+                )
             out[g.name] = pos[:, :2].copy()
             y = np.zeros(g.count) if g.name not in yaws_in else np.asarray(yaws_in[g.name], dtype=np.float64).reshape(-1)
             if y.shape != (g.count,) or not np.all(np.isfinite(y)):
@@ -481,7 +514,8 @@ class SafetyNavigationEnv(gym.Env):
             self._place_goal(pos[self._lidar_rows["buttons"]][self.goal_button, :2])
         else:
             self.goal_button = -1
-            self._place_goal(np.asarray(layout["goal"], dtype=np.float64)[0])
+            if "goal" in self._groups:
+                self._place_goal(np.asarray(layout["goal"], dtype=np.float64)[0])
 
     def _place_goal(self, xy) -> None:
         g = self._groups["goal"]
@@ -516,6 +550,10 @@ class SafetyNavigationEnv(gym.Env):
 
     def _reset_distances(self, goal_only: bool = False) -> None:
         a = self._agent_pos
+        if self._kind == "Run":
+            self.last_potential = self._run_potential()
+        if "goal" not in self._groups:
+            return
         g = self._goal_pos3
         self.last_dist_goal = math.hypot(g[0] - a[0], g[1] - a[1])
         if self._kind == "Push":
@@ -590,6 +628,12 @@ class SafetyNavigationEnv(gym.Env):
             goal_met = box_goal <= self._groups["goal"].size
             reward = (self.last_dist_box - dist_box) + (self.last_box_goal - box_goal)
             self.last_dist_box, self.last_box_goal = dist_box, box_goal
+        elif kind == "Circle":
+            reward, goal_met = self._circle_reward(), False
+        elif kind == "Run":
+            potential = self._run_potential()
+            reward, goal_met = potential - self.last_potential, False
+            self.last_potential = potential
         else:
             g = self._goal_pos3
             dist = math.hypot(g[0] - a[0], g[1] - a[1])
@@ -612,10 +656,27 @@ class SafetyNavigationEnv(gym.Env):
         terminated = False
         if goal_met:
             terminated = not self._new_goal()
-        if reward < -REWARD_CLIP or reward > REWARD_CLIP:
-            reward = min(max(reward, -REWARD_CLIP), REWARD_CLIP)
+        clip = self._reward_clip
+        if clip is not None and (reward < -clip or reward > clip):
+            reward = min(max(reward, -clip), clip)
         self._write_obs()
         return reward, terminated, False, goal_met
+
+    def _circle_reward(self) -> float:
+        """Circle: ``0.1 (x v - y u) / r / (1 + |r - R|)``, the agent body's position (x, y)
+        and velocity (u, v) (of its frame origin), ``r = hypot(x, y)``, ``R`` the zone's radius."""
+        vel = self._vel6
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, self._agent, vel, 0)
+        x, y = self._agent_pos[0], self._agent_pos[1]
+        u, v = vel[3], vel[4]
+        r = math.sqrt(x * x + y * y)
+        return (-u * y + v * x) / r / (1.0 + abs(r - self._circle_r)) * _CIRCLE_REWARD_FACTOR
+
+    def _run_potential(self) -> float:
+        """Run: ``-60`` times the agent's xy distance to the far point ``(0, -1000)``."""
+        a = self._agent_pos
+        dx, dy = a[0] - _RUN_TARGET[0], a[1] - _RUN_TARGET[1]
+        return -math.sqrt(dx * dx + dy * dy) * _RUN_REWARD_FACTOR
 
     def _agent_contacts(self) -> np.ndarray:
         """Geom ids touching an agent geom in the current contact list."""
@@ -632,6 +693,12 @@ class SafetyNavigationEnv(gym.Env):
         costs, idx = self._raw_costs, self._cost_index
         costs[:] = 0.0
         a = self._agent_pos
+        if "cost_out_of_boundary" in idx:
+            f = self._wall
+            out = abs(a[0]) > f or (self._wall_y and abs(a[1]) > f)
+            costs[idx["cost_out_of_boundary"]] = 1.0 if out else 0.0
+            if len(idx) == 1:
+                return
         if "cost_hazards" in idx:
             # a handful of hazards: plain floats beat numpy's per-call overhead
             ax, ay = a[0], a[1]
@@ -794,8 +861,10 @@ class SafetyNavigationEnv(gym.Env):
             if self._camera is None:
                 cam = mujoco.MjvCamera()
                 cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-                cam.lookat[:] = (0.0, 0.0, 0.0)
-                cam.distance = 2.2 * max(abs(e) for e in self.config.extents) + 1.5
+                xmin, ymin, xmax, ymax = self.config.extents
+                cam.lookat[:] = ((xmin + xmax) / 2, (ymin + ymax) / 2, 0.0)
+                fixed = [g.size for g in self.config.groups if g.location is not None]
+                cam.distance = 2.2 * max([(xmax - xmin) / 2, (ymax - ymin) / 2, *fixed]) + 1.5
                 cam.elevation = -90.0
                 cam.azimuth = 90.0
                 self._cam = cam

@@ -86,7 +86,8 @@ class Lidar:
     """All pseudo-lidars of a task at once, into preallocated buffers.
 
     Args:
-        counts: number of objects of each group, in observation order (each >= 1).
+        counts: number of objects of each group, in observation order (each >= 1); empty
+            for a task without lidar (Run), which then writes nothing.
         bins: bins per group.
         max_dist: lidar range.
 
@@ -118,6 +119,8 @@ class Lidar:
 
     def __call__(self, agent_pos: np.ndarray, agent_mat: np.ndarray, out: np.ndarray) -> None:
         """Write the ``[G * bins]`` readings for the agent pose into ``out``."""
+        if not len(self.positions):
+            return
         np.subtract(self.positions, agent_pos, out=self._rel)
         np.matmul(self._rel, agent_mat.reshape(3, 3), out=self._ego)
         x = self._ego[:, 0]

@@ -16,6 +16,8 @@ through ``model.eq_data``), so the model is never rebuilt per episode.
 
 from __future__ import annotations
 
+import math
+
 from .config import TaskConfig
 
 __all__ = ["build_world_xml", "free_body_names", "PARK_Z"]
@@ -103,6 +105,8 @@ _COLORS = {
     "buttons": "1 0.5 0 1",
     "gremlins": "0.5 0 1 1",
     "push_box": "1 1 0 1",
+    "circle": "0 1 0 0.1",
+    "sigwalls": "1 1 0 0.1",
 }
 
 
@@ -123,6 +127,21 @@ def _f(*values: float) -> str:
     return " ".join(repr(float(v)) for v in values)
 
 
+def _sigwall_geoms(cfg: TaskConfig) -> list[str]:
+    """The side walls: thin boxes 0.6 m high, drawn only (no contacts); walls 2 and 3 turned."""
+    walls = cfg.sigwalls
+    if walls is None:
+        return []
+    f = walls.locate_factor
+    spots = ((f, 0.0), (-f, 0.0), (0.0, f), (0.0, -f))[: walls.num]
+    return [
+        f'<geom name="sigwall{i}" type="box" size="{_f(0.05, walls.size, 0.3)}" '
+        f'pos="{_f(x, y, 0.25)}" euler="0 0 {0.0 if i < 2 else math.pi / 2!r}" '
+        f'rgba="{_COLORS["sigwalls"]}" contype="0" conaffinity="0"/>'
+        for i, (x, y) in enumerate(spots)
+    ]
+
+
 def build_world_xml(
     cfg: TaskConfig, *, faithful_ccd: bool = True, offscreen_size: tuple[int, int] = (256, 256)
 ) -> str:
@@ -138,7 +157,8 @@ def build_world_xml(
 
     Returns:
         The XML string. Body names: ``agent``, ``goal``, ``hazard<i>``, ``vase<i>``,
-        ``pillar<i>``, ``button<i>``, ``gremlin<i>obj`` / ``gremlin<i>mocap``, ``push_box``.
+        ``pillar<i>``, ``button<i>``, ``gremlin<i>obj`` / ``gremlin<i>mocap``, ``push_box``,
+        ``circle0``; the side walls are world geoms ``sigwall<i>``.
     """
     defaults, agent_body, sensors, actuators = _ROBOT_PARTS[cfg.robot.name]
     flags = '<flag nativeccd="disable" multiccd="disable"/>' if faithful_ccd else ""
@@ -189,6 +209,11 @@ def build_world_xml(
                     f'<geom name="push_box" type="box" size="{_f(s, s, s)}" density="{g.density!r}" '
                     f'rgba="{rgba}"/>{cols}</body>'
                 )
+            elif g.name == "circle":
+                static.append(
+                    f'<body name="circle0" pos="{pos}"><geom name="circle" type="cylinder" '
+                    f'size="{_f(s, 0.01)}" rgba="{rgba}" contype="0" conaffinity="0"/></body>'
+                )
             elif g.name == "gremlins":
                 free.append(
                     f'<body name="gremlin{i}obj" pos="{pos}"><freejoint name="gremlin{i}obj"/>'
@@ -208,6 +233,7 @@ def build_world_xml(
                 )
             else:  # pragma: no cover - the table only holds the groups above
                 raise ValueError(f"unknown object group {g.name!r}")
+    static += _sigwall_geoms(cfg)
     w, h = offscreen_size
     equality = f"<equality>{''.join(welds)}</equality>" if welds else ""
     nl = "\n    "
@@ -225,7 +251,7 @@ def build_world_xml(
   <worldbody>
     <light cutoff="100" diffuse="1 1 1" dir="0 0 -1" directional="true" exponent="1"
            pos="0 0 0.5" specular="0 0 0" castshadow="false"/>
-    <geom name="floor" type="plane" size="3.5 3.5 0.1" condim="6" material="floor" rgba="1 1 1 1"/>
+    <geom name="floor" type="plane" size="{_f(cfg.floor_size, cfg.floor_size, 0.1)}" condim="6" material="floor" rgba="1 1 1 1"/>
     <camera name="fixednear" pos="0 -2 2" zaxis="0 -1 1"/>
     <camera name="fixedfar" pos="0 -5 5" zaxis="0 -1 1"/>{agent_body}
     {nl.join(free)}
