@@ -1,10 +1,10 @@
 """Throughput of the navigation tasks: our env against bare MuJoCo physics of the same world.
 
-For SafetyPointGoal1, SafetyCarGoal1 and SafetyPointButton1 (or the ids given) it prints, side
-by side and as ratios:
+For SafetyPointGoal1, SafetyCarGoal1, SafetyPointButton1, SafetyPointCircle1, SafetyCarCircle1
+and SafetyPointRun0 (or the ids given) it prints, side by side and as ratios:
 
 - ``env``: env steps/s of :class:`SafetyNavigationEnv` with random actions, resets included
-  (a reset every 1000 steps, as the time limit does);
+  (a reset at the task's time limit: 1000 steps, Circle and Run 500);
 - ``bare``: env steps/s of bare MuJoCo physics for the same world (10 ``mj_step`` + one
   ``mj_forward`` per env step, gremlin mocaps moved once per env step);
 - ``reset``: mean reset time (new layout, bodies moved, one ``mj_forward``);
@@ -38,6 +38,9 @@ TASKS = {
     "SafetyPointGoal1-v0": ("Point", "Goal", 1),
     "SafetyCarGoal1-v0": ("Car", "Goal", 1),
     "SafetyPointButton1-v0": ("Point", "Button", 1),
+    "SafetyPointCircle1-v0": ("Point", "Circle", 1),
+    "SafetyCarCircle1-v0": ("Car", "Circle", 1),
+    "SafetyPointRun0-v0": ("Point", "Run", 0),
 }
 
 
@@ -119,13 +122,14 @@ def main(argv=None) -> None:
         actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, 2))
         proc_actions = np.random.default_rng(0).uniform(-1, 1, (max(args.steps, 8 * args.procs_envs), 2))
         best = dict(env=0.0, bare=0.0, native=0.0, batch=0.0, batch1=0.0, procs=0.0, reset=np.inf)
+        ep = env.config.max_episode_steps
         for _ in range(args.rounds):
-            best["env"] = max(best["env"], env_rate(env, actions))
+            best["env"] = max(best["env"], env_rate(env, actions, ep))
             best["bare"] = max(best["bare"], bare_rate(env, actions))
-            best["native"] = max(best["native"], env_rate(native, actions))
-            best["batch"] = max(best["batch"], batch_rate(threaded, actions))
-            best["batch1"] = max(best["batch1"], batch_rate(serial, actions))
-            best["procs"] = max(best["procs"], batch_rate(procs, proc_actions))
+            best["native"] = max(best["native"], env_rate(native, actions, ep))
+            best["batch"] = max(best["batch"], batch_rate(threaded, actions, ep))
+            best["batch1"] = max(best["batch1"], batch_rate(serial, actions, ep))
+            best["procs"] = max(best["procs"], batch_rate(procs, proc_actions, ep))
             best["reset"] = min(best["reset"], reset_ms(env))
         print(
             f"{env_id:24s} {best['env']:7.0f} {best['bare']:7.0f} {best['env'] / best['bare']:8.2f} "
@@ -146,7 +150,7 @@ def main(argv=None) -> None:
 def _parse(env_id: str):
     import re
 
-    m = re.fullmatch(r"(?:torchrl_safe/)?Safety(Point|Car)(Goal|Button|Push)([012])-v0", env_id)
+    m = re.fullmatch(r"(?:torchrl_safe/)?Safety([A-Z][a-z]+)(Goal|Button|Push|Circle|Run)([012])-v0", env_id)
     if m is None:
         raise SystemExit(f"not a navigation id: {env_id}")
     return m.group(1), m.group(2), int(m.group(3))

@@ -1,14 +1,17 @@
 """Render one frame per navigation task into docs/tasks/img/ (needs a GL backend).
 
-    MUJOCO_GL=egl python docs/tasks/make_gallery.py
+    MUJOCO_GL=egl python docs/tasks/make_gallery.py [ids...]
 
 Each frame is the layout drawn by ``reset(seed=0)``, seen from above (the free camera of
 ``SafetyNavigationEnv(camera=None)``), after 5 zero-action steps so the gremlins are in place.
+Without ids it renders every navigation task.
 """
 
 from __future__ import annotations
 
 import os
+import re
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -22,14 +25,12 @@ from torchrl_safe.envs.navigation import SafetyNavigationEnv, navigation_task_id
 OUT = Path(__file__).parent / "img"
 
 
-def main() -> None:
+def main(ids: list[str]) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     OUT.mkdir(exist_ok=True)
-    for env_id in navigation_task_ids():
-        name = env_id[len("Safety") : -len("-v0")]
-        robot = "Point" if name.startswith("Point") else "Car"
-        rest = name[len(robot) :]
-        env = SafetyNavigationEnv(robot, rest[:-1], int(rest[-1]), render_mode="rgb_array", width=240, height=240)
+    for env_id in ids or navigation_task_ids():
+        robot, kind, level = re.fullmatch(r"Safety([A-Z][a-z]+)([A-Z][a-z]+)(\d)-v0", env_id).groups()
+        env = SafetyNavigationEnv(robot, kind, int(level), render_mode="rgb_array", width=240, height=240)
         env.reset(seed=0)
         for _ in range(5):
             env.step(np.zeros(2))
@@ -39,4 +40,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
