@@ -178,3 +178,19 @@ def test_batch_threads_match_serial_circle():
             np.testing.assert_array_equal(a, b)
     serial.close()
     threaded.close()
+
+
+def test_process_batch_matches_in_process_batch():
+    from torchrl_safe.envs.process_batch import ProcessEnvBatch, build_batch
+
+    env_id = "SafetyCarCircle2-v0"
+    inproc = build_batch(env_id, 3, {})
+    procs = ProcessEnvBatch(env_id, 3, num_workers=2)
+    try:
+        np.testing.assert_array_equal(inproc.reset(np.arange(3), [0, 1, 2]), procs.reset(np.arange(3), [0, 1, 2]))
+        for action in np.random.default_rng(0).uniform(-1, 1, (10, 3, 2)):
+            for a, b in zip(inproc.step(action), procs.step(action)):
+                np.testing.assert_array_equal(a, b)
+    finally:
+        procs.close()
+        inproc.close()
