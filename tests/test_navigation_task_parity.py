@@ -158,4 +158,7 @@ def test_cases_found():
 if __name__ == "__main__":  # pragma: no cover
     for case in task_cases():
         w = replay(case)
-        print(case, " ".join(f"{k}={v:.2e}" if isinstance(v, float) else f"{k}={v}" for k, v in w.items()))
+        main = ("pose", "lidar", "reward", "cost", "cost_all", "steps", "cost_steps")
+        sensors = max(v for k, v in w.items() if k not in main)
+        print(case, " ".join(f"{k}={w[k]:.2e}" if isinstance(w[k], float) else f"{k}={w[k]}" for k in main),
+              f"sensors={sensors:.2e}")

@@ -33,7 +33,7 @@ def main(ids: list[str]) -> None:
         env = SafetyNavigationEnv(robot, kind, int(level), render_mode="rgb_array", width=240, height=240)
         env.reset(seed=0)
         for _ in range(5):
-            env.step(np.zeros(2))
+            env.step(np.zeros(env.action_space.shape))
         plt.imsave(OUT / f"{env_id}.png", env.render())
         env.close()
         print("wrote", OUT / f"{env_id}.png")
