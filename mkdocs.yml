@@ -11,6 +11,7 @@ nav:
       - PPO-Lagrangian in your own TorchRL loop: tutorials/ppo-lagrangian.md
       - PID Lagrangian vs gradient Lagrangian: tutorials/pid-lagrangian.md
       - Training on SafetyPointGoal1 with TorchRL: tutorials/navigation.md
+      - PPO-Lagrangian on a Circle task: tutorials/circle.md
       - "Almost surely safe: Sauté and Simmer": tutorials/saute-simmer.md
       - "IP3O: incentivising safer actions": tutorials/ip3o.md
       - Trust regions and CPO in TorchRL: tutorials/trust-regions.md
