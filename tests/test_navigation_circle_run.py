@@ -194,3 +194,22 @@ def test_process_batch_matches_in_process_batch():
     finally:
         procs.close()
         inproc.close()
+
+
+def test_single_object_lidar_equals_the_array_form():
+    from torchrl_safe.envs.navigation.geometry import Lidar, pseudo_lidar
+
+    rng = np.random.default_rng(0)
+    one, two = Lidar([1], max_dist=6.0), Lidar([1, 1], max_dist=6.0)  # float path, numpy path
+    out1, out2 = np.zeros(16), np.zeros(32)
+    for _ in range(200):
+        xy = rng.uniform(-7, 7, 2)
+        one.positions[0, :2] = two.positions[0, :2] = two.positions[1, :2] = xy
+        pos = np.r_[rng.uniform(-2, 2, 2), rng.uniform(0, 0.3)]
+        q = rng.normal(size=4)
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, q / np.linalg.norm(q))
+        one(pos, mat, out1)
+        two(pos, mat, out2)
+        np.testing.assert_allclose(out1, out2[:16], atol=1e-12)
+        np.testing.assert_allclose(out1, pseudo_lidar(xy[None], pos, mat.reshape(3, 3), max_dist=6.0), atol=1e-12)

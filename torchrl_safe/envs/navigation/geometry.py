@@ -14,6 +14,8 @@ convenient for tests and analysis.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .config import LIDAR_BINS, LIDAR_MAX_DIST
@@ -119,7 +121,11 @@ class Lidar:
 
     def __call__(self, agent_pos: np.ndarray, agent_mat: np.ndarray, out: np.ndarray) -> None:
         """Write the ``[G * bins]`` readings for the agent pose into ``out``."""
-        if not len(self.positions):
+        k = len(self.positions)
+        if k == 1:  # one object (Goal 0, Circle): plain floats beat numpy's per-call overhead
+            self._one(agent_pos, agent_mat, out)
+            return
+        if not k:
             return
         np.subtract(self.positions, agent_pos, out=self._rel)
         np.matmul(self._rel, agent_mat.reshape(3, 3), out=self._ego)
@@ -139,3 +145,21 @@ class Lidar:
         self._rows.fill(0.0)
         self._flat[self._base + self._cols[b]] = w * s[:, None]
         np.maximum.reduceat(self._rows, self.starts, axis=0, out=out.reshape(-1, self.bins))
+
+    def _one(self, agent_pos: np.ndarray, agent_mat: np.ndarray, out: np.ndarray) -> None:
+        """The same readings for a single object, in plain Python floats."""
+        px, py, pz = self.positions[0].tolist()
+        ax, ay, az = agent_pos.tolist()
+        m = agent_mat.reshape(-1).tolist()
+        rx, ry, rz = px - ax, py - ay, pz - az
+        x = rx * m[0] + ry * m[3] + rz * m[6]
+        y = rx * m[1] + ry * m[4] + rz * m[7]
+        angle = (math.atan2(y, x) % _TWO_PI) / self.size
+        b = int(angle)
+        alias = angle - b
+        s = max(0.0, 1.0 - math.hypot(x, y) / self.max_dist)
+        n = self.bins
+        out[:] = 0.0
+        out[b % n] = s
+        out[(b + 1) % n] = alias * s
+        out[(b - 1) % n] = (1.0 - alias) * s
