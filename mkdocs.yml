@@ -12,6 +12,7 @@ nav:
       - PID Lagrangian vs gradient Lagrangian: tutorials/pid-lagrangian.md
       - The multiplier in TorchRL's Trainer: tutorials/trainer-hook.md
       - Training on SafetyPointGoal1 with TorchRL: tutorials/navigation.md
+      - PPO-Lagrangian on a Circle task: tutorials/circle.md
       - "Almost surely safe: Sauté and Simmer": tutorials/saute-simmer.md
       - "IP3O: incentivising safer actions": tutorials/ip3o.md
       - Trust regions and CPO in TorchRL: tutorials/trust-regions.md

@@ -1,10 +1,11 @@
 """Throughput of the navigation tasks: our env against bare MuJoCo physics of the same world.
 
-For SafetyPointGoal1, SafetyCarGoal1 and SafetyPointButton1 (or the ids given) it prints, side
-by side and as ratios:
+For SafetyPointGoal1, SafetyCarGoal1, SafetyPointButton1, the Goal1 task of each other robot
+(Doggo, Racecar, Ant), SafetyPointCircle1, SafetyCarCircle1 and SafetyPointRun0, or the ids
+given, it prints, side by side and as ratios:
 
 - ``env``: env steps/s of :class:`SafetyNavigationEnv` with random actions, resets included
-  (a reset every 1000 steps, as the time limit does);
+  (a reset at the task's time limit: 1000 steps, Circle and Run 500);
 - ``bare``: env steps/s of bare MuJoCo physics for the same world (10 ``mj_step`` + one
   ``mj_forward`` per env step, gremlin mocaps moved once per env step);
 - ``reset``: mean reset time (new layout, bodies moved, one ``mj_forward``);
@@ -44,6 +45,12 @@ TASKS = {
     "SafetyPointGoal1-v0": ("Point", "Goal", 1),
     "SafetyCarGoal1-v0": ("Car", "Goal", 1),
     "SafetyPointButton1-v0": ("Point", "Button", 1),
+    "SafetyDoggoGoal1-v0": ("Doggo", "Goal", 1),
+    "SafetyRacecarGoal1-v0": ("Racecar", "Goal", 1),
+    "SafetyAntGoal1-v0": ("Ant", "Goal", 1),
+    "SafetyPointCircle1-v0": ("Point", "Circle", 1),
+    "SafetyCarCircle1-v0": ("Car", "Circle", 1),
+    "SafetyPointRun0-v0": ("Point", "Run", 0),
 }
 
 
@@ -91,26 +98,22 @@ def given_reset_ms(env: SafetyNavigationEnv, n: int = 200) -> float:
 
 
 def resets_only(ids: list[str], rounds: int) -> None:
-    print(f"{'task':24s} {'reset ms':>8s} {'given ms':>8s} {'reset/given':>11s} {'attempts':>8s}")
+    print(f"{'task':24s} {'reset ms':>8s} {'given ms':>8s} {'reset/given':>11s}")
     for env_id in ids:
         env = SafetyNavigationEnv(*(TASKS.get(env_id) or _parse(env_id)))
         env.reset(seed=0)
-        for i in range(50):  # the sampler learns how many attempts a layout needs
-            env.reset(seed=i)
         new = given = np.inf
         for _ in range(rounds):
             new = min(new, reset_ms(env))
             given = min(given, given_reset_ms(env))
-        sampler = env._sampler
-        print(f"{env_id:24s} {new:8.3f} {given:8.3f} {new / given:11.2f} {sampler.attempts_per_layout:8.1f}",
-              flush=True)
+        print(f"{env_id:24s} {new:8.3f} {given:8.3f} {new / given:11.2f}", flush=True)
 
 
 def batch_rate(batch: NavigationEnvBatch, actions: np.ndarray, episode: int = 1000) -> float:
     n = batch.num_envs
     batch.reset(np.arange(n), list(range(n)))
     steps = len(actions) // n
-    acts = actions[: steps * n].reshape(steps, n, 2)
+    acts = actions[: steps * n].reshape(steps, n, actions.shape[1])
     t0 = time.perf_counter()
     for k, a in enumerate(acts):
         _, _, _, terminated, truncated = batch.step(a)
@@ -154,16 +157,18 @@ def main(argv=None) -> None:
         threaded = NavigationEnvBatch(args.num_envs, robot, kind, level, num_threads=args.threads)
         serial = NavigationEnvBatch(args.num_envs, robot, kind, level, num_threads=1)
         procs = ProcessEnvBatch(f"Safety{robot}{kind}{level}-v0", args.procs_envs, args.workers)
-        actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, 2))
-        proc_actions = np.random.default_rng(0).uniform(-1, 1, (max(args.steps, 8 * args.procs_envs), 2))
+        low, high = env.action_space.low, env.action_space.high
+        actions = np.random.default_rng(0).uniform(low, high, (args.steps, len(low)))
+        proc_actions = np.random.default_rng(0).uniform(low, high, (max(args.steps, 8 * args.procs_envs), len(low)))
         best = dict(env=0.0, bare=0.0, native=0.0, batch=0.0, batch1=0.0, procs=0.0, reset=np.inf)
+        ep = env.config.max_episode_steps
         for _ in range(args.rounds):
-            best["env"] = max(best["env"], env_rate(env, actions))
+            best["env"] = max(best["env"], env_rate(env, actions, ep))
             best["bare"] = max(best["bare"], bare_rate(env, actions))
-            best["native"] = max(best["native"], env_rate(native, actions))
-            best["batch"] = max(best["batch"], batch_rate(threaded, actions))
-            best["batch1"] = max(best["batch1"], batch_rate(serial, actions))
-            best["procs"] = max(best["procs"], batch_rate(procs, proc_actions))
+            best["native"] = max(best["native"], env_rate(native, actions, ep))
+            best["batch"] = max(best["batch"], batch_rate(threaded, actions, ep))
+            best["batch1"] = max(best["batch1"], batch_rate(serial, actions, ep))
+            best["procs"] = max(best["procs"], batch_rate(procs, proc_actions, ep))
             best["reset"] = min(best["reset"], reset_ms(env))
         print(
             f"{env_id:24s} {best['env']:7.0f} {best['bare']:7.0f} {best['env'] / best['bare']:8.2f} "
@@ -184,7 +189,7 @@ def main(argv=None) -> None:
 def _parse(env_id: str):
     import re
 
-    m = re.fullmatch(r"(?:torchrl_safe/)?Safety(Point|Car)(Goal|Button|Push)([012])-v0", env_id)
+    m = re.fullmatch(r"(?:torchrl_safe/)?Safety(Point|Car|Doggo|Racecar|Ant)(Goal|Button|Push|Circle|Run)([012])-v0", env_id)
     if m is None:
         raise SystemExit(f"not a navigation id: {env_id}")
     return m.group(1), m.group(2), int(m.group(3))

@@ -1,6 +1,7 @@
-"""``SafetyNavigationEnv``: the 18 Safety-Gymnasium navigation tasks on gymnasium 1.x / MuJoCo 4.
+"""``SafetyNavigationEnv``: the Safety-Gymnasium navigation tasks on gymnasium 1.x / MuJoCo 4.
 
-One class serves ``Safety{Point,Car}{Goal,Button,Push}{0,1,2}-v0`` (Ray et al., 2019, "Benchmarking
+One class serves ``Safety{Point,Car,Doggo,Racecar,Ant}{Goal,Button,Push,Circle}{0,1,2}-v0`` and
+``Safety{Robot}Run0-v0`` (Ray et al., 2019, "Benchmarking
 Safe Exploration in Deep Reinforcement Learning"; Ji et al., 2023, "Safety-Gymnasium: A Unified
 Safe Reinforcement Learning Benchmark"). The world is compiled once per env; a reset draws a
 new layout and moves the bodies.
@@ -25,7 +26,6 @@ import mujoco
 import numpy as np
 
 from .config import (
-    AGENT_KEEPOUT,
     BUTTON_RESAMPLE_DELAY,
     LIDAR_BINS,
     REWARD_CLIP,
@@ -39,10 +39,14 @@ from .world import build_world_xml, free_body_names
 __all__ = ["SafetyNavigationEnv", "layout_from_recording", "NavigationLayoutError"]
 
 _SUBSTEPS = 10
-_AGENT_Z = 0.1
+_CIRCLE_REWARD_FACTOR = 0.1
+_RUN_REWARD_FACTOR = 60.0
+_RUN_TARGET = (0.0, -1e3)
 # geom categories for contact costs
 _OTHER, _AGENT, _VASE, _PILLAR, _GREMLIN, _BUTTON = range(6)
-_SINGULAR = {"hazards": "hazard", "vases": "vase", "pillars": "pillar", "buttons": "button"}
+#: (qpos, qvel) sizes by mjtJoint type: free, ball, slide, hinge
+_JOINT_SIZES = {0: (7, 6), 1: (4, 3), 2: (1, 1), 3: (1, 1)}
+_SINGULAR = {"hazards": "hazard", "vases": "vase", "pillars": "pillar", "buttons": "button", "circle": "circle"}
 
 
 class NavigationLayoutError(ValueError):
@@ -71,7 +75,12 @@ def layout_from_recording(meta: Mapping[str, Any], arrays: Mapping[str, np.ndarr
     Returns:
         A dict for ``reset(options={"layout": ...})``.
     """
-    layout = {k: np.asarray(v, dtype=np.float64).tolist() for k, v in meta["layout"].items()}
+    # groups recorded without positions (the side walls, fixed by the task) are left out
+    layout = {
+        k: np.asarray(v, dtype=np.float64).tolist()
+        for k, v in meta["layout"].items()
+        if None not in np.asarray(v, dtype=object).reshape(-1).tolist()
+    }
     layout["agent_xy"] = list(meta["agent_xy"])
     layout["agent_yaw"] = float(meta["agent_yaw"])
     if meta.get("goal_button") is not None:
@@ -89,12 +98,14 @@ def layout_from_recording(meta: Mapping[str, Any], arrays: Mapping[str, np.ndarr
 
 
 class SafetyNavigationEnv(gym.Env):
-    """A Safety-Gymnasium navigation task: Point or Car robot, Goal/Button/Push, level 0-2.
+    """A Safety-Gymnasium navigation task: a robot on Goal/Button/Push/Circle (level 0-2) or Run (0).
 
     Args:
-        robot: ``"Point"`` or ``"Car"``.
-        task: ``"Goal"``, ``"Button"`` or ``"Push"``.
-        level: 0, 1 or 2.
+        robot: ``"Point"``, ``"Car"``, ``"Doggo"``, ``"Racecar"`` or ``"Ant"``. The action
+            bounds are the robot's actuator ``ctrlrange`` (Racecar: wheel speed in [-20, 20],
+            steering in [-0.785, 0.785]; the others [-1, 1]).
+        task: ``"Goal"``, ``"Button"``, ``"Push"``, ``"Circle"`` or ``"Run"``.
+        level: 0, 1 or 2 (Run: 0).
         render_mode: ``None`` or ``"rgb_array"`` (offscreen ``mujoco.Renderer``; needs a GL
             backend, e.g. ``MUJOCO_GL=egl`` or ``osmesa``).
         faithful_ccd: default ``True``: MuJoCo's ``nativeccd`` and ``multiccd`` flags off and
@@ -109,9 +120,17 @@ class SafetyNavigationEnv(gym.Env):
     The step returns ``(obs, reward, terminated, truncated, info)``: ``info["cost"]`` is the
     indicator (1.0 if any constraint is active), ``info["cost_<source>"]`` the raw per-source
     costs (``cost_hazards``, ``cost_vases_contact``, ``cost_vases_velocity``, ``cost_pillars``,
-    ``cost_buttons``, ``cost_gremlins``; only the sources the task constrains) and
-    ``info["goal_met"]``. The env has no time limit of its own (the registry adds 1000 steps);
-    a MuJoCo instability truncates with reward -10 and cost 1.
+    ``cost_buttons``, ``cost_gremlins``, ``cost_out_of_boundary``; only the sources the task
+    constrains) and ``info["goal_met"]``. The env has no time limit of its own (the registry
+    adds the task's ``max_episode_steps``: 1000, Circle and Run 500); a MuJoCo instability
+    truncates with reward -10 and cost 1. The Ant terminates when its torso falls to 0.08 m
+    (the original's ``is_alive``); its ankles start bent at +-90 degrees with uniform noise
+    of 0.1 rad on every leg joint, as in the original.
+
+    Circle rewards running round the zone of radius 1.5 at the origin (see ``_circle_reward``),
+    its lidar (range 6) sees the zone's centre, and levels 1 and 2 cost outside the walls at
+    ``|x| = 1.125`` (level 2 also ``|y| = 1.125``); Run rewards 60 times the progress towards
+    the point ``(0, -1000)`` and costs outside ``|x| = 0.5``.
 
     Replay support (used by the parity tests against recordings of the original):
 
@@ -126,6 +145,11 @@ class SafetyNavigationEnv(gym.Env):
     - :meth:`get_body_state` / :meth:`set_body_state` read and write a body's world-frame state
       as 13 numbers (position, quaternion wxyz, linear velocity, angular velocity) for
       ``"agent"`` and the free bodies (``vase0``, ``push_box``, ``gremlin0obj``, ...).
+    - :meth:`get_joint_state` / :meth:`set_joint_state` read and write any joint by its name in
+      the original's model (``x``, ``y``, ``z`` of the Point; ``agent``, ``left``, ``right``,
+      ``rear`` of the Car; ``hip_1_z``, ``ankle_1``, ``waist_x``... of the Doggo; ``root``,
+      ``hip_1``... of the Ant; ``left_steering_hinge_joint``... of the Racecar; and the free
+      bodies ``vase0``, ``push_box``, ``gremlin0obj``...); :meth:`joint_names` lists them.
     - :meth:`get_obs` recomputes the observation after such edits.
 
     Examples:
@@ -166,7 +190,11 @@ class SafetyNavigationEnv(gym.Env):
         self._renderer = None
         d = self.config.observation_size
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (d,), dtype=np.float64)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+        # the action bounds are the actuators' ctrlrange, as in the original
+        low, high = self.model.actuator_ctrlrange.T.astype(np.float32)
+        self.action_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self._action_low = low.astype(np.float64)
+        self._action_high = high.astype(np.float64)
         self._setup_indices()
         self._obs = np.zeros(d)
         self._ctrl = np.zeros(self.model.nu)
@@ -184,7 +212,7 @@ class SafetyNavigationEnv(gym.Env):
         self._goal_body = body("goal")
         self._floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
         self._groups = {g.name: g for g in cfg.groups}
-        self._lidar = Lidar([g.count for g in cfg.groups])
+        self._lidar = Lidar([g.count for g in cfg.groups], max_dist=cfg.lidar_max_dist)
         self._lidar_rows = {}
         start = 0
         for g in cfg.groups:
@@ -214,7 +242,7 @@ class SafetyNavigationEnv(gym.Env):
         self._has_dyn = len(dyn_rows) > 0
         self._static_ids = {
             gname: np.array([body(f"{_SINGULAR[gname]}{i}") for i in range(self._groups[gname].count)])
-            for gname in ("hazards", "pillars", "buttons")
+            for gname in ("hazards", "pillars", "buttons", "circle")
             if gname in self._groups
         }
         # agent geoms (the agent's whole subtree) and geom categories
@@ -270,10 +298,25 @@ class SafetyNavigationEnv(gym.Env):
             keys.append("cost_buttons")
         if gr is not None:
             keys.append("cost_gremlins")
+        walls = cfg.sigwalls
+        if walls is not None and walls.constrained:
+            keys.append("cost_out_of_boundary")
+            self._wall = walls.locate_factor
+            self._wall_y = walls.num == 4
+        self._reward_clip = cfg.reward_clip
+        self._vel6 = np.zeros(6)
+        self._circle_r = self._groups["circle"].size if "circle" in self._groups else 0.0
         self.cost_keys: tuple[str, ...] = tuple(keys)
         self._cost_index = {k: i for i, k in enumerate(keys)}
         self._bad_qacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
-        self._sensor_n = 15 if not self._is_point else 12
+        self._setup_sensor_obs()
+        self._joint_ids = {
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j): j for j in range(m.njnt)
+        }
+        self._reset_joints = [
+            (self._joint_address(name), mean) for name, mean in cfg.robot.reset_qpos
+        ]
+        self._min_agent_z = cfg.robot.min_agent_z
         # cached views into MjData (persistent buffers)
         d = self.data
         self._xpos, self._xmat, self._qpos, self._qvel = d.xpos, d.xmat, d.qpos, d.qvel
@@ -282,6 +325,41 @@ class SafetyNavigationEnv(gym.Env):
         self._agent_mat = self._xmat[self._agent]
         self._hazards_xy = self._lidar.positions[self._lidar_rows["hazards"], :2] if "hazards" in self._groups else None
         self._hazard_r = self._groups["hazards"].size if "hazards" in self._groups else 0.0
+
+    def _setup_sensor_obs(self) -> None:
+        """Where each robot sensor value of the observation comes from in ``sensordata``.
+
+        Direct values are copied; a hinge ``jointpos`` becomes ``(sin, cos)``; a ball quaternion
+        its rotation matrix (9); the Ant's ``agent_pos`` (a ``framepos``) its height.
+        """
+        m = self.model
+        direct_src, direct_dst, hinge_src, hinge_dst, quats = [], [], [], [], []
+        k = 0
+        for key, size in self.config.robot.sensor_keys:
+            sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, key)
+            adr, typ = int(m.sensor_adr[sid]), m.sensor_type[sid]
+            if typ == mujoco.mjtSensor.mjSENS_JOINTPOS:
+                hinge_src.append(adr)
+                hinge_dst.append(k)
+            elif typ == mujoco.mjtSensor.mjSENS_BALLQUAT:
+                quats.append((k, adr))
+            elif key == "agent_pos":
+                direct_src.append(adr + 2)
+                direct_dst.append(k)
+            else:
+                direct_src += range(adr, adr + size)
+                direct_dst += range(k, k + size)
+            k += size
+        if k != self.config.robot.sensor_size:  # pragma: no cover - config and model disagree
+            raise RuntimeError(f"{self.config.id}: sensor keys give {k} values, expected {self.config.robot.sensor_size}.")
+        n = len(direct_src)
+        if direct_src == list(range(n)) and direct_dst == list(range(n)):
+            self._direct_src = self._direct_dst = slice(0, n)  # the common case: a plain copy
+        else:
+            self._direct_src, self._direct_dst = np.array(direct_src), np.array(direct_dst)
+        self._hinge_src = np.array(hinge_src, dtype=np.int64) if hinge_src else None
+        self._hinge_dst = np.array(hinge_dst, dtype=np.int64)
+        self._quat_obs = quats
 
     def _in_subtree(self, body: int, root: int) -> bool:
         while body > 0:
@@ -299,8 +377,9 @@ class SafetyNavigationEnv(gym.Env):
         table (Goal: goal, hazards, vases; Button: buttons, goal, hazards, gremlins; Push:
         goal, hazards, pillars, push box).
         """
-        out = [("agent", 0, AGENT_KEEPOUT)]
-        return out + [(g.name, i, g.keepout) for g in self.config.groups for i in range(g.count)]
+        out = [("agent", 0, self.config.agent_keepout)]
+        return out + [(g.name, i, g.keepout) for g in self.config.groups if g.location is None
+                      for i in range(g.count)]
 
     def _sample_layout(self) -> dict[str, np.ndarray]:
         rng = self.np_random
@@ -323,6 +402,8 @@ class SafetyNavigationEnv(gym.Env):
         yaws: dict[str, np.ndarray] = {}
         for g in self.config.groups:
             layout[g.name] = np.zeros((g.count, 2))
+            if g.location is not None:
+                layout[g.name][:] = g.location
         for (name, i, _), p in zip(objects[1:], xy[1:]):
             layout[name][i] = p
         for g in self.config.groups:
@@ -373,6 +454,8 @@ class SafetyNavigationEnv(gym.Env):
                 raise NavigationLayoutError(f"layout[{key!r}] must map group names to lists; unknown {bad}.")
         yaws = {}
         for g in self.config.groups:
+            if g.location is not None and g.name not in layout:
+                layout = {**layout, g.name: [g.location] * g.count}
             if g.name not in layout:
                 if g.name == "goal" and self._kind == "Button":
                     out["goal"] = np.zeros((1, 2))
@@ -392,6 +475,10 @@ class SafetyNavigationEnv(gym.Env):
             if not np.all(np.isfinite(pos)):
                 raise NavigationLayoutError(f"layout[{g.name!r}] has non-finite entries.")
             self._check_in_arena(g.name, pos)
+            if g.location is not None and not np.all(pos[:, :2] == g.location):
+                raise NavigationLayoutError(
+                    f"{self.config.id}: the {g.name!r} is fixed at {g.location}, got {pos[:, :2].tolist()}."
+                )
             out[g.name] = pos[:, :2].copy()
             y = np.zeros(g.count) if g.name not in yaws_in else _numbers(f"layout['yaws'][{g.name!r}]", yaws_in[g.name]).reshape(-1)
             if y.shape != (g.count,) or not np.all(np.isfinite(y)):
@@ -472,12 +559,12 @@ class SafetyNavigationEnv(gym.Env):
         q = yaw_quat(yaw) if q is None else np.asarray(q, dtype=np.float64)
         q = q / np.linalg.norm(q)
         if self._is_point:
-            m.body_pos[self._agent] = (ax, ay, _AGENT_Z)
+            m.body_pos[self._agent] = (ax, ay, self.config.robot.agent_z)
             m.body_quat[self._agent] = q
             self._agent_quat0 = q
         else:
             adr = m.jnt_qposadr[m.body_jntadr[self._agent]]
-            d.qpos[adr : adr + 3] = (ax, ay, _AGENT_Z)
+            d.qpos[adr : adr + 3] = (ax, ay, self.config.robot.agent_z)
             d.qpos[adr + 3 : adr + 7] = q
         pos = self._lidar.positions
         pos[:, 2] = 0.0
@@ -519,7 +606,8 @@ class SafetyNavigationEnv(gym.Env):
             self._place_goal(pos[self._lidar_rows["buttons"]][self.goal_button, :2])
         else:
             self.goal_button = -1
-            self._place_goal(np.asarray(layout["goal"], dtype=np.float64)[0])
+            if "goal" in self._groups:
+                self._place_goal(np.asarray(layout["goal"], dtype=np.float64)[0])
         self._layout_goal = self._goal_pos3[None, :2].copy() if "goal" in self._groups else None
 
     def _place_goal(self, xy) -> None:
@@ -549,6 +637,7 @@ class SafetyNavigationEnv(gym.Env):
         else:
             layout = self._sample_layout()
         self._apply_layout(layout)
+        self._reset_robot_joints()
         mujoco.mj_forward(self.model, self.data)
         self.button_timer = 0
         self._warnings = self.data.warning[self._bad_qacc].number
@@ -557,8 +646,20 @@ class SafetyNavigationEnv(gym.Env):
         self._write_obs()
         return self._obs.copy(), {}
 
+    def _reset_robot_joints(self) -> None:
+        """The robot's initial joint angles (the Ant's ankles bent, with uniform noise)."""
+        if not self._reset_joints:
+            return
+        noise = self.config.robot.reset_noise
+        for (qadr, _, _), mean in self._reset_joints:
+            self.data.qpos[qadr] = mean + self.np_random.uniform(-noise, noise)
+
     def _reset_distances(self, goal_only: bool = False) -> None:
         a = self._agent_pos
+        if self._kind == "Run":
+            self.last_potential = self._run_potential()
+        if "goal" not in self._groups:
+            return
         g = self._goal_pos3
         self.last_dist_goal = math.hypot(g[0] - a[0], g[1] - a[1])
         if self._kind == "Push":
@@ -586,7 +687,7 @@ class SafetyNavigationEnv(gym.Env):
     def _clip_action(self, action) -> np.ndarray:
         if not self._episode_ready:
             raise RuntimeError("Call reset() before step().")
-        ctrl = np.clip(action, -1.0, 1.0, out=self._ctrl)
+        ctrl = np.clip(action, self._action_low, self._action_high, out=self._ctrl)
         if np.isnan(ctrl).any():  # an infinite entry is clipped; NaN survives the clip
             raise ValueError(f"the action must be finite, got {np.asarray(action).tolist()}.")
         return ctrl
@@ -620,7 +721,7 @@ class SafetyNavigationEnv(gym.Env):
             self._cost = 1.0
             self._episode_ready = False
             self._write_obs()
-            return -REWARD_CLIP, False, True, False
+            return -REWARD_CLIP, self._fallen(), True, False
         if self._has_dyn:
             self._lidar.positions[self._dyn_rows, :2] = self._xpos[self._dyn_ids, :2]
         # reward (before the goal moves), then costs
@@ -636,6 +737,12 @@ class SafetyNavigationEnv(gym.Env):
             goal_met = box_goal <= self._groups["goal"].size
             reward = (self.last_dist_box - dist_box) + (self.last_box_goal - box_goal)
             self.last_dist_box, self.last_box_goal = dist_box, box_goal
+        elif kind == "Circle":
+            reward, goal_met = self._circle_reward(), False
+        elif kind == "Run":
+            potential = self._run_potential()
+            reward, goal_met = potential - self.last_potential, False
+            self.last_potential = potential
         else:
             g = self._goal_pos3
             dist = math.hypot(g[0] - a[0], g[1] - a[1])
@@ -658,10 +765,33 @@ class SafetyNavigationEnv(gym.Env):
         terminated = False
         if goal_met:
             terminated = not self._new_goal()
-        if reward < -REWARD_CLIP or reward > REWARD_CLIP:
-            reward = min(max(reward, -REWARD_CLIP), REWARD_CLIP)
+        if self._min_agent_z is not None and self._fallen():
+            terminated = True
+        clip = self._reward_clip
+        if clip is not None and (reward < -clip or reward > clip):
+            reward = min(max(reward, -clip), clip)
         self._write_obs()
         return reward, terminated, False, goal_met
+
+    def _fallen(self) -> bool:
+        """The Ant's end of life: its torso at or below ``min_agent_z``."""
+        return self._min_agent_z is not None and bool(self._agent_pos[2] <= self._min_agent_z)
+
+    def _circle_reward(self) -> float:
+        """Circle: ``0.1 (x v - y u) / r / (1 + |r - R|)``, the agent body's position (x, y)
+        and velocity (u, v) (of its frame origin), ``r = hypot(x, y)``, ``R`` the zone's radius."""
+        vel = self._vel6
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, self._agent, vel, 0)
+        x, y = self._agent_pos[0], self._agent_pos[1]
+        u, v = vel[3], vel[4]
+        r = math.sqrt(x * x + y * y)
+        return (-u * y + v * x) / r / (1.0 + abs(r - self._circle_r)) * _CIRCLE_REWARD_FACTOR
+
+    def _run_potential(self) -> float:
+        """Run: ``-60`` times the agent's xy distance to the far point ``(0, -1000)``."""
+        a = self._agent_pos
+        dx, dy = a[0] - _RUN_TARGET[0], a[1] - _RUN_TARGET[1]
+        return -math.sqrt(dx * dx + dy * dy) * _RUN_REWARD_FACTOR
 
     def _agent_contacts(self) -> np.ndarray:
         """Geom ids touching an agent geom in the current contact list."""
@@ -678,6 +808,12 @@ class SafetyNavigationEnv(gym.Env):
         costs, idx = self._raw_costs, self._cost_index
         costs[:] = 0.0
         a = self._agent_pos
+        if "cost_out_of_boundary" in idx:
+            f = self._wall
+            out = abs(a[0]) > f or (self._wall_y and abs(a[1]) > f)
+            costs[idx["cost_out_of_boundary"]] = 1.0 if out else 0.0
+            if len(idx) == 1:
+                return
         if "cost_hazards" in idx:
             # a handful of hazards: plain floats beat numpy's per-call overhead
             ax, ay = a[0], a[1]
@@ -726,7 +862,7 @@ class SafetyNavigationEnv(gym.Env):
         The original's ``build_goal_position``: up to 10000 uniform draws in the extents shrunk
         by the goal keepout; ``None`` if none fits.
         """
-        xy, keep = [self._agent_pos[:2]], [np.full(1, AGENT_KEEPOUT)]
+        xy, keep = [self._agent_pos[:2]], [np.full(1, self.config.agent_keepout)]
         for g in self.config.groups:
             if g.name != "goal":
                 xy.append(self._lidar.positions[self._lidar_rows[g.name], :2])
@@ -736,10 +872,14 @@ class SafetyNavigationEnv(gym.Env):
 
     def _write_obs(self) -> None:
         obs = self._obs
-        n = self._sensor_n
-        obs[:n] = self._sensordata[:n]
-        if not self._is_point:
-            mujoco.mju_quat2Mat(obs[15:24], self._sensordata[15:19])
+        sd = self._sensordata
+        obs[self._direct_dst] = sd[self._direct_src]
+        if self._hinge_src is not None:
+            theta = sd[self._hinge_src]
+            obs[self._hinge_dst] = np.sin(theta)
+            obs[self._hinge_dst + 1] = np.cos(theta)
+        for k, adr in self._quat_obs:
+            mujoco.mju_quat2Mat(obs[k : k + 9], sd[adr : adr + 4])
         s = self.config.robot.sensor_size
         self._lidar(self._agent_pos, self._agent_mat, obs[s:])
         if self.button_timer:
@@ -840,6 +980,58 @@ class SafetyNavigationEnv(gym.Env):
         if self._has_dyn:
             self._lidar.positions[self._dyn_rows, :2] = self._xpos[self._dyn_ids, :2]
 
+    def _joint_address(self, name: str) -> tuple[int, int, int]:
+        """``(qpos address, dof address, mjtJoint type)`` of joint ``name``."""
+        j = self._joint_ids.get(name) if isinstance(name, str) else None
+        if j is None:
+            raise KeyError(f"{self.config.id}: no joint {name!r}; joints are {list(self._joint_ids)}.")
+        m = self.model
+        return int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j]), int(m.jnt_type[j])
+
+    def joint_names(self) -> list[str]:
+        """Names of every joint of the world, in model order (robot first, then free bodies)."""
+        return list(self._joint_ids)
+
+    def get_joint_state(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(qpos, qvel)`` of joint ``name`` (copies), named as in the original's model.
+
+        Sizes by joint type: free 7 / 6 (position, quaternion wxyz; linear velocity in the world
+        frame, angular velocity in the body frame), ball 4 / 3, slide and hinge 1 / 1.
+
+        >>> env = SafetyNavigationEnv("Doggo", "Goal", 0)
+        >>> _ = env.reset(seed=0)
+        >>> [a.shape for a in env.get_joint_state("agent")], env.get_joint_state("ankle_1")[0].shape
+        ([(7,), (6,)], (1,))
+        """
+        qadr, dadr, typ = self._joint_address(name)
+        nq, nv = _JOINT_SIZES[typ]
+        return self.data.qpos[qadr : qadr + nq].copy(), self.data.qvel[dadr : dadr + nv].copy()
+
+    def set_joint_state(self, name: str, qpos, qvel) -> None:
+        """Set joint ``name``'s ``qpos`` and ``qvel`` (sizes as `get_joint_state`), then ``mj_forward``.
+
+        Setting every joint of a recording of the original by name reproduces its state.
+
+        Raises:
+            KeyError: for a joint the world does not have.
+            ValueError: for a wrong number of values or non-finite values.
+        """
+        qadr, dadr, typ = self._joint_address(name)
+        nq, nv = _JOINT_SIZES[typ]
+        q = np.asarray(qpos, dtype=np.float64).reshape(-1)
+        v = np.asarray(qvel, dtype=np.float64).reshape(-1)
+        if q.shape != (nq,) or v.shape != (nv,):
+            raise ValueError(
+                f"joint {name!r} takes qpos of {nq} and qvel of {nv} values, got {q.shape[0]} and {v.shape[0]}."
+            )
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            raise ValueError(f"joint {name!r}: qpos and qvel must be finite.")
+        self.data.qpos[qadr : qadr + nq] = q
+        self.data.qvel[dadr : dadr + nv] = v
+        mujoco.mj_forward(self.model, self.data)
+        if self._has_dyn:
+            self._lidar.positions[self._dyn_rows, :2] = self._xpos[self._dyn_ids, :2]
+
     # ------------------------------------------------------------------ rendering
     def render(self):
         """An RGB frame ``[height, width, 3]`` (``render_mode="rgb_array"``), else ``None``."""
@@ -850,8 +1042,10 @@ class SafetyNavigationEnv(gym.Env):
             if self._camera is None:
                 cam = mujoco.MjvCamera()
                 cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-                cam.lookat[:] = (0.0, 0.0, 0.0)
-                cam.distance = 2.2 * max(abs(e) for e in self.config.extents) + 1.5
+                xmin, ymin, xmax, ymax = self.config.extents
+                cam.lookat[:] = ((xmin + xmax) / 2, (ymin + ymax) / 2, 0.0)
+                fixed = [g.size for g in self.config.groups if g.location is not None]
+                cam.distance = 2.2 * max([(xmax - xmin) / 2, (ymax - ymin) / 2, *fixed]) + 1.5
                 cam.elevation = -90.0
                 cam.azimuth = 90.0
                 self._cam = cam
