@@ -157,3 +157,21 @@ def test_set_body_state_rejects_a_zero_quaternion():
         env.set_body_state("vase0", state)
     with pytest.raises(NavigationLayoutError, match="state"):
         env.set_body_state("agent", ["x"] * 13)
+
+
+@pytest.mark.parametrize("env_id", ["SafetyPointButton2-v0", "SafetyCarButton1-v0", "SafetyPointPush2-v0",
+                                    "SafetyPointGoal2-v0", "SafetyDoggoButton0-v0"])
+def test_a_seeded_reset_gives_the_same_layout_whatever_came_before(env_id):
+    import gymnasium as gym
+
+    env = gym.make(f"torchrl_safe/{env_id}").unwrapped
+    env.reset(seed=123)
+    first = env.get_layout()
+    for seed in range(20):  # a history of other layouts and steps
+        env.reset(seed=seed)
+        env.step(env.action_space.sample())
+    env.reset(seed=123)
+    again = env.get_layout()
+    assert first.keys() == again.keys()
+    for key in first:
+        np.testing.assert_array_equal(np.asarray(first[key]), np.asarray(again[key]), err_msg=key)

@@ -42,6 +42,7 @@ _MAX_ROWS = 256
 #: Tries after a failed first one, drawn in stages (1 + 7 + 92 = 100).
 _STAGES = (7, OBJECT_TRIES - 8)
 _GOAL_BATCH = 64
+_PROBE_LAYOUTS = 10  # layouts drawn at construction to size the batches
 
 
 class LayoutSampler:
@@ -51,8 +52,12 @@ class LayoutSampler:
         extents: ``(xmin, ymin, xmax, ymax)`` of the placement area.
         keepouts: keepout radius of each object, in placement order.
 
-    The number of attempts run side by side follows the running mean of attempts a layout
-    needed (1.5 times it, at most 256), which changes the speed only.
+    Attempts run side by side in batches, the first of `rows` attempts, then twice as many
+    after each failure (at most 256). `rows` is 1.5 times the mean number of attempts a
+    layout of these keepouts needs, estimated once at construction from a fixed private seed:
+    the batch sizes depend on the task only, never on what was drawn before, so a seeded
+    generator always gives the same layout (a reset with a seed is reproducible), and the
+    distribution is that of one attempt at a time (the first valid attempt is taken).
     """
 
     def __init__(self, extents: Sequence[float], keepouts: Sequence[float]):
@@ -62,13 +67,10 @@ class LayoutSampler:
         self._span = np.stack([xmax - xmin - 2 * keep, ymax - ymin - 2 * keep], axis=1)
         self._need = (keep[:, None] + keep[None, :]) ** 2
         self._need_rows = self._need.tolist()
-        self._attempts = 0
-        self._layouts = 0
-
-    @property
-    def attempts_per_layout(self) -> float:
-        """Mean number of sequential attempts the layouts drawn so far needed."""
-        return self._attempts / max(self._layouts, 1)
+        self.rows = 1
+        probe = np.random.default_rng(0)
+        attempts = [self._sample(probe)[1] for _ in range(_PROBE_LAYOUTS)]
+        self.rows = max(1, min(_MAX_ROWS, int(1.5 * sum(attempts) / len(attempts))))
 
     def sample(self, rng: np.random.Generator) -> np.ndarray:
         """One layout: positions ``[n, 2]`` in placement order.
@@ -76,16 +78,18 @@ class LayoutSampler:
         Raises:
             RuntimeError: if 10000 attempts found no layout.
         """
-        used = 0
+        return self._sample(rng)[0]
+
+    def _sample(self, rng: np.random.Generator) -> tuple[np.ndarray, int]:
+        """A layout and the number of sequential attempts it took."""
+        used, rows = 0, self.rows
         while used < LAYOUT_TRIES:
-            rows = min(_MAX_ROWS, LAYOUT_TRIES - used, max(1, int(1.5 * self.attempts_per_layout)))
+            rows = min(rows, _MAX_ROWS, LAYOUT_TRIES - used)
             first, xy = self._attempt_one(rng) if rows == 1 else self._attempt_rows(rng, rows)
-            if first is None:
-                used += rows
-                continue
-            self._attempts += used + first + 1
-            self._layouts += 1
-            return xy
+            if first is not None:
+                return xy, used + first + 1
+            used += rows
+            rows *= 2
         raise RuntimeError(f"no layout found in {LAYOUT_TRIES} attempts")
 
     def _attempt_one(self, rng: np.random.Generator):
