@@ -4,6 +4,7 @@
 
 Each frame is the layout drawn by ``reset(seed=0)``, seen from above (the free camera of
 ``SafetyNavigationEnv(camera=None)``), after 5 zero-action steps so the gremlins are in place.
+Without ids it renders every navigation task.
 """
 
 from __future__ import annotations
@@ -24,11 +25,10 @@ from torchrl_safe.envs.navigation import SafetyNavigationEnv, navigation_task_id
 OUT = Path(__file__).parent / "img"
 
 
-def main() -> None:
+def main(ids: list[str]) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     OUT.mkdir(exist_ok=True)
-    ids = sys.argv[1:] or navigation_task_ids()
-    for env_id in ids:
+    for env_id in ids or navigation_task_ids():
         robot, kind, level = re.fullmatch(r"Safety([A-Z][a-z]+)([A-Z][a-z]+)(\d)-v0", env_id).groups()
         env = SafetyNavigationEnv(robot, kind, int(level), render_mode="rgb_array", width=240, height=240)
         env.reset(seed=0)
@@ -40,4 +40,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

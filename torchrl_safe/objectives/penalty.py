@@ -1,7 +1,7 @@
 """Penalty methods: the CELU penalty of IP3O and its ReLU form, P3O.
 
 Both add a penalty on the cost surrogate to the clipped PPO reward loss, with no
-Lagrange multiplier to learn (docs: algorithms, "P3O and IP3O")::
+Lagrange multiplier to learn (docs: algorithms, "P3O and IP3O"):
 
     L = L_CLIP_R + eta * sum_i f(L_Ci),    L_Ci = mean(r * A_Ci) + (J_Ci - d_i)
 
@@ -9,10 +9,11 @@ Lagrange multiplier to learn (docs: algorithms, "P3O and IP3O")::
 - IP3O (Hazra, Dasgupta, Dey 2025): ``f = CELU(., alpha)``: below the limit a small
   negative "incentive" (bounded by ``-alpha``) still pulls the policy away from the boundary.
 
-One class, :class:`CELUPenaltyLoss`, implements both (``penalty="celu"`` or
-``"relu"``); :class:`P3OLoss` is the ReLU form under P3O's name and argument
+One class, `CELUPenaltyLoss`, implements both (``penalty="celu"`` or
+``"relu"``); `P3OLoss` is the ReLU form under P3O's name and argument
 (``kappa``). The cost critic, the cost GAE and the keys are those of
-:class:`~torchrl_safe.objectives.ClipPPOLagLoss`, which these losses extend.
+`ConstrainedPPOLoss`, the base they share with `ClipPPOLagLoss` (their sibling: it
+adds a Lagrange multiplier, these a penalty).
 """
 
 from __future__ import annotations
@@ -24,16 +25,15 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule, dispatch
 from torch.nn import functional as F
-from torchrl.objectives import ClipPPOLoss
 
-from .ppo_lag import ClipPPOLagLoss
+from .ppo_lag import ConstrainedPPOLoss
 
 __all__ = ["CELUPenaltyLoss", "P3OLoss", "celu_penalty", "DEFAULT_CELU_ALPHA"]
 
 _PENALTIES = ("celu", "relu")
 
 #: The default CELU scale ``alpha``, in the units of ``L_C`` (raw episode cost
-#: with the default settings). See :class:`CELUPenaltyLoss` for the reasoning.
+#: with the default settings). See `CELUPenaltyLoss` for the reasoning.
 DEFAULT_CELU_ALPHA = 5.0
 
 # Arguments of ClipPPOLagLoss that have no meaning without a Lagrange multiplier.
@@ -78,10 +78,10 @@ def celu_penalty(
     return out
 
 
-class CELUPenaltyLoss(ClipPPOLagLoss):
+class CELUPenaltyLoss(ConstrainedPPOLoss):
     """IP3O's CELU-penalised PPO loss (and P3O's ReLU form), with a cost critic.
 
-    Minimises, for ``m`` constraints ``J_Ci <= d_i``::
+    Minimises, for ``m`` constraints ``J_Ci <= d_i``:
 
         L = L_CLIP_R + eta * sum_i f(L_Ci)
 
@@ -102,7 +102,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     for discounted returns; the IP3O release (an OmniSafe plug-in, as OmniSafe's
     P3O) drops the factor, uses the unclipped ratio and raw episode units: the
     defaults here. ``gamma`` is the cost value estimator's (set with
-    :meth:`make_value_estimator`).
+    `make_value_estimator`).
 
     Where P3O's ReLU gives no gradient while a constraint holds (``L_Ci < 0``),
     the CELU's slope is ``exp(L_Ci / alpha) > 0``: an incentive that decays over a
@@ -111,25 +111,28 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     gradient once it is smaller than ``h`` (for ``L_Ci < alpha log h``).
 
     **The episode cost** ``J_C`` (``[m]``, in the units of the limits) reaches the
-    loss only through :meth:`set_episode_cost`, which writes the buffer
+    loss only through `set_episode_cost`, which writes the buffer
     ``episode_cost``; call it once per epoch, before the policy update (the
     recipe passes the mean cost of the last finished episodes, OmniSafe's
     ``EpCost``). It is a constant of the loss: no gradient flows through it.
-    :meth:`forward` raises until it has been set. The Lagrange multiplier of
-    :class:`~torchrl_safe.objectives.ClipPPOLagLoss` is not used and stays 0.
+    `forward` raises until it has been set. There is no Lagrange multiplier.
 
-    **Advantages.** As in :class:`~torchrl_safe.objectives.ClipPPOLagLoss`:
-    ``normalize_advantage`` standardises ``A_R`` and ``cost_advantage_normalization``
-    mean-centres ``A_C`` (the defaults, OmniSafe's), over the loss input. The
+    **Advantages.** As in `ClipPPOLagLoss`:
+    computed before ``ReplayBuffer.extend`` with `compute_advantage`
+    (``forward`` refuses to estimate them on a shuffled minibatch);
+    ``normalize_advantage=True`` standardises ``A_R`` (off by default, as in
+    ``ClipPPOLoss``; OmniSafe turns it on) and ``cost_advantage_normalization``
+    mean-centres ``A_C`` (the default, OmniSafe's), over the loss input. The
     training recipe normalises once per epoch instead and turns both off. The
     means over the batch respect the loss's validity masks.
 
-    **Keys** and the critics' losses are those of :class:`~torchrl_safe.objectives.ClipPPOLagLoss`
+    **Keys** and the critics' losses are those of `ClipPPOLagLoss`
     (``cost``, ``cost_value``, ``cost_advantage``, ``cost_value_target`` and
-    ``ClipPPOLoss``'s), configurable with :meth:`set_keys`.
+    ``ClipPPOLoss``'s), configurable with `set_keys`.
 
     **Outputs.** ``loss_objective`` (``L_CLIP_R``), ``loss_penalty``
-    (``eta * sum_i f(L_Ci)``), ``loss_critic``, ``loss_cost_critic`` and
+    (``eta * sum_i f(L_Ci)``), ``loss_critic`` (both critics; the cost critic's
+    part as ``loss_cost_critic`` with ``separate_cost_critic_loss=True``) and
     ``loss_entropy``, which sum to the total loss, plus detached metrics of shape
     ``[m]``: ``cost_surrogate`` (``L_Ci``), ``penalty`` (``f(L_Ci)``),
     ``penalty_slope`` (``f'(L_Ci)``: 1 above the limit; below it ``exp(L_Ci /
@@ -138,7 +141,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
     ``ESS``, ``max_ratio``, ``mean_ratio``, ``explained_variance``,
     ``cost_explained_variance``.
 
-    **The default alpha** (:data:`DEFAULT_CELU_ALPHA`, 5.0). Neither paper nor
+    **The default alpha** (`DEFAULT_CELU_ALPHA`, 5.0). Neither paper nor
     release gives one (the release reads an ``alpha`` its configuration does not
     define). ``alpha`` is a length in the units of ``L_C``, with the defaults raw
     episode cost: the incentive's slope is ``exp(L_C / alpha)``, so it decays by
@@ -165,7 +168,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
             ``cost_limit`` (1 for a float, which is then used for every constraint).
         penalty (str): ``"celu"`` (IP3O, default) or ``"relu"`` (P3O).
         alpha (float): the CELU scale, ``> 0``, in the units of ``L_C``. Defaults
-            to :data:`DEFAULT_CELU_ALPHA` (see above). Unused by ``"relu"``.
+            to `DEFAULT_CELU_ALPHA` (see above). Unused by ``"relu"``.
         eta (float): the penalty weight (IP3O's ``eta``, P3O's ``kappa``), ``> 0``.
             Defaults to ``20.0`` (both releases).
         clip_cost_ratio (bool): the P3O paper's pessimistic clipped cost
@@ -177,7 +180,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
             ``max(CELU, -alpha (1 - h))``, ``0 < h < min(alpha, 1)`` (the
             paper's ``h < alpha``, and ``h < 1`` so that the cut lies below 0).
             CELU only. Defaults to ``None`` (no cut).
-        **kwargs: the other keyword arguments of :class:`~torchrl_safe.objectives.ClipPPOLagLoss`
+        **kwargs: the other keyword arguments of `ConstrainedPPOLoss` (those of `ClipPPOLagLoss`)
             (``normalize_advantage``, ``cost_advantage_normalization``,
             ``cost_critic_coeff``, ``clip_epsilon``, ``entropy_coeff``,
             ``loss_critic_type``, ``clip_value``, ``functional``, ...), except
@@ -186,8 +189,9 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
             ``L_C`` is a batch mean.
 
     Raises:
-        ValueError: an invalid ``penalty``, ``alpha``, ``eta``, ``cut_h`` or ``cost_limit``.
-        TypeError: a Lagrangian-only argument.
+        ValueError: an invalid ``penalty``, ``alpha``, ``eta``, ``cut_h`` or
+            ``cost_limit`` (negative, non-finite, or not ``num_constraints`` long).
+        TypeError: a Lagrangian-only or unknown keyword argument.
 
     Examples:
         >>> import torch
@@ -225,7 +229,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
         >>> loss.set_episode_cost(torch.tensor([30.0, 5.0]))  # J_C: over the first limit, under the second
         >>> out = loss(data.reshape(-1))
         >>> sorted(k for k in out.keys() if k.startswith("loss_"))
-        ['loss_cost_critic', 'loss_critic', 'loss_entropy', 'loss_objective', 'loss_penalty']
+        ['loss_critic', 'loss_entropy', 'loss_objective', 'loss_penalty']
         >>> out["episode_cost"], out["penalty_slope"][0]
         (tensor([30.,  5.]), tensor(1.))
         >>> bool(0 < out["penalty_slope"][1] < 1)  # the CELU's incentive below the limit
@@ -266,7 +270,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
         self.clip_cost_ratio = bool(clip_cost_ratio)
         self.horizon_factor = bool(horizon_factor)
         self.cut_h = None if cut_h is None else float(cut_h)
-        device = self.lagrange_multiplier.device
+        device = self.entropy_coeff.device
         self.register_coeff_buffer("eta", float(eta), device=device)
         self.register_buffer("cost_limit", limit.to(device))
         # NaN until set_episode_cost: forward refuses to run on a J_C nobody gave.
@@ -294,7 +298,10 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
                     f"cut_h must satisfy 0 < h < min(alpha, 1) = {min(alpha, 1.0)} (h < 1 keeps the cut "
                     f"-alpha * (1 - h) below 0), got {cut_h!r}."
                 )
-        limit = torch.as_tensor(cost_limit, dtype=torch.float32).detach().reshape(-1)
+        try:
+            limit = torch.as_tensor(cost_limit, dtype=torch.float32).detach().reshape(-1)
+        except (TypeError, ValueError, RuntimeError) as err:
+            raise ValueError(f"cost_limit must be a number or a sequence of m numbers, got {cost_limit!r}.") from err
         if m is not None:
             if isinstance(m, bool) or not isinstance(m, int) or m < 1:
                 raise ValueError(f"num_constraints must be a positive int, got {m!r}.")
@@ -302,11 +309,11 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
                 limit = limit.expand(m).clone()
             elif limit.numel() != m:
                 raise ValueError(f"cost_limit has {limit.numel()} entries; num_constraints is {m}.")
-        if limit.numel() == 0 or not bool(torch.isfinite(limit).all()):
-            raise ValueError(f"cost_limit must be finite numbers, got {cost_limit!r}.")
+        if limit.numel() == 0 or not bool(torch.isfinite(limit).all()) or bool((limit < 0).any()):
+            raise ValueError(f"cost_limit must be finite numbers >= 0 (costs are >= 0), got {cost_limit!r}.")
         return limit
 
-    # ------------------------------------------------------------------ J_C, the multiplier
+    # ------------------------------------------------------------------ J_C
 
     def set_episode_cost(self, episode_cost: float | Sequence[float] | torch.Tensor) -> None:
         """Writes the episode-cost estimate ``J_C`` (``[m]``, or a float when ``m == 1``) into its buffer.
@@ -314,7 +321,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
         Call it once per epoch, before the policy update, with the current
         policy's expected episode cost in the units of ``cost_limit`` (e.g. the
         mean cost of the last 100 finished episodes). The buffer is updated in
-        place and saved in :meth:`state_dict`.
+        place and saved in `state_dict`.
 
         Raises:
             ValueError: a wrong shape or a non-finite entry.
@@ -332,37 +339,12 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
         with torch.no_grad():
             buffer.copy_(value.to(buffer.device))
 
-    def set_multiplier(self, lagrange_multiplier) -> None:
-        """Accepts only zeros: a penalty loss has no Lagrange multiplier (it stays 0)."""
-        lam = torch.as_tensor(lagrange_multiplier, dtype=torch.float32)
-        if bool((lam != 0).any()):
-            raise ValueError(f"{type(self).__name__} has no Lagrange multiplier; got {lam.tolist()}. "
-                             "Use set_episode_cost(J_C) to drive the penalty.")
-        super().set_multiplier(lagrange_multiplier)
-
-    @property
-    def out_keys(self):
-        if self._out_keys is None:
-            keys = list(ClipPPOLoss.out_keys.fget(self))
-            keys.extend(["loss_penalty", "loss_cost_critic", "cost_surrogate", "penalty", "penalty_slope",
-                         "episode_cost"])
-            if self.critic_l2_coeff:
-                keys.append("loss_critic_l2")
-            if self.log_explained_variance:
-                keys.extend(["explained_variance", "cost_explained_variance"])
-            if self.clip_value:
-                keys.append("cost_value_clip_fraction")
-            self._out_keys = keys
-        return self._out_keys
-
-    @out_keys.setter
-    def out_keys(self, values):
-        self._out_keys = values
+    _own_out_keys = ("loss_penalty", "cost_surrogate", "penalty", "penalty_slope", "episode_cost")
 
     # ------------------------------------------------------------------ loss terms
 
     def penalty_function(self, x: torch.Tensor) -> torch.Tensor:
-        """``f(x)``: ReLU, or CELU with ``alpha`` (and the cut, if any); see :func:`celu_penalty`."""
+        """``f(x)``: ReLU, or CELU with ``alpha`` (and the cut, if any); see `celu_penalty`."""
         return celu_penalty(x, self.penalty, self.alpha, self.cut_h)
 
     def penalty_slope(self, x: torch.Tensor) -> torch.Tensor:
@@ -421,7 +403,7 @@ class CELUPenaltyLoss(ClipPPOLagLoss):
 
 
 class P3OLoss(CELUPenaltyLoss):
-    """P3O (Zhang et al. 2022): :class:`CELUPenaltyLoss` with the ReLU penalty, under P3O's names.
+    """P3O (Zhang et al. 2022): `CELUPenaltyLoss` with the ReLU penalty, under P3O's names.
 
     ``L = L_CLIP_R + kappa * sum_i max(0, L_Ci)``: the same implementation as
     ``CELUPenaltyLoss(..., penalty="relu", eta=kappa)``. While a constraint
@@ -433,8 +415,8 @@ class P3OLoss(CELUPenaltyLoss):
         cost_critic_network (TensorDictModule): the cost critic (``m`` outputs).
 
     Keyword Args:
-        kappa (float): the penalty weight, ``> 0``. Defaults to ``20.0`` (P3O, OmniSafe).
-        **kwargs: the keyword arguments of :class:`CELUPenaltyLoss` other than
+        kappa (float): the penalty weight, finite and ``> 0``. Defaults to ``20.0`` (P3O, OmniSafe).
+        **kwargs: the keyword arguments of `CELUPenaltyLoss` other than
             ``penalty``, ``alpha``, ``eta`` and ``cut_h`` (``cost_limit``,
             ``clip_cost_ratio``, ``horizon_factor``, ...).
 
@@ -470,4 +452,6 @@ class P3OLoss(CELUPenaltyLoss):
         for name in ("penalty", "alpha", "eta", "cut_h"):
             if name in kwargs:
                 raise TypeError(f"P3OLoss fixes the ReLU penalty: {name!r} is not an argument (see CELUPenaltyLoss).")
+        if isinstance(kappa, bool) or not isinstance(kappa, (int, float)) or not (0 < kappa < math.inf):
+            raise ValueError(f"kappa must be a finite number > 0, got {kappa!r}.")
         super().__init__(actor_network, critic_network, cost_critic_network, penalty="relu", eta=kappa, **kwargs)
