@@ -100,11 +100,6 @@ def test_every_public_name_is_in_the_api_reference():
 
 
 SPHINX = re.compile(r":(?:py:)?(?:class|meth|func|data|mod|attr|obj|exc|ref|const):`")
-# Docstrings rendered as Markdown by mkdocstrings; the lead converts recipes/ and cli.py, the navigation
-# branch envs/navigation/, make.py and process_batch.py (then drop them from here).
-NOT_YET_CONVERTED = ("envs/navigation/", "envs/make.py", "envs/process_batch.py")
-
-
 def _docstrings(path: Path):
     import ast
 
@@ -116,15 +111,14 @@ def _docstrings(path: Path):
                 yield getattr(node, "name", "<module>"), node.body[0].lineno, doc
 
 
-def _converted_modules():
-    package = ROOT / "torchrl_safe"
-    return [p for p in sorted(package.rglob("*.py"))
-            if not any(p.relative_to(package).as_posix().startswith(x) for x in NOT_YET_CONVERTED)]
+def _modules():
+    """Every module of the package: its docstrings are rendered as Markdown by mkdocstrings."""
+    return sorted((ROOT / "torchrl_safe").rglob("*.py"))
 
 
 def test_docstrings_are_markdown_not_restructuredtext():
     bad = []
-    for path in _converted_modules():
+    for path in _modules():
         for name, line, doc in _docstrings(path):
             for k, text in enumerate(doc.splitlines()):
                 stripped = text.strip()
@@ -137,7 +131,7 @@ def test_docstrings_are_markdown_not_restructuredtext():
 def test_the_role_check_catches_a_role():
     assert SPHINX.search("see :class:`~torchrl.envs.ParallelEnv`") and SPHINX.search(":meth:`forward`")
     assert not SPHINX.search("see `ParallelEnv` and ``x::y``")
-    assert len(_converted_modules()) > 20
+    assert len(_modules()) > 20
 
 
 def test_readme_claim_import_registers_the_gymnasium_ids():

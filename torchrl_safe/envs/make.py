@@ -36,12 +36,12 @@ def make_env(
         seed: if given, sub-env ``i`` is reset with seed ``seed + i`` first.
         device: device of the output tensors.
         normalize_obs: append a running observation normaliser
-            (:class:`~torchrl_safe.envs.transforms.RunningObservationNorm`, one
+            (`RunningObservationNorm`, one
             set of statistics over all sub-envs and steps, as OmniSafe's); its
             statistics are in the env's ``state_dict`` and can be checkpointed.
         max_episode_steps: override of the task's time limit (1000).
         num_workers: worker processes sharing the ``num_envs`` simulators
-            (:class:`~torchrl_safe.envs.process_batch.ProcessEnvBatch`): the
+            (`ProcessEnvBatch`): the
             tasks' Python code (observations, costs) then runs in parallel too.
         step_timeout: with ``num_workers > 1``, seconds to wait for a worker's answer
             before raising ``TimeoutError`` naming it (e.g. a stopped process); a worker

@@ -2,8 +2,8 @@
 
 Threads help only the part of a step that releases the GIL (MuJoCo's physics);
 the observation, reward and cost code of a task is Python and runs serially.
-:class:`ProcessEnvBatch` runs ``num_workers`` processes, each stepping its share
-of the N simulators as an ordinary :class:`~torchrl_safe.envs.batch.EnvBatch`,
+`ProcessEnvBatch` runs ``num_workers`` processes, each stepping its share
+of the N simulators as an ordinary `EnvBatch`,
 and exchanges actions and results through shared memory: one message per worker
 per step, no pickling of arrays. ``make_env(..., num_workers=W)`` uses it.
 
@@ -35,7 +35,7 @@ __all__ = ["ProcessEnvBatch", "build_batch", "check_step_timeout"]
 
 
 def build_batch(env_id: str, num_envs: int, task_kwargs: dict[str, Any], in_worker: bool = False) -> EnvBatch:
-    """The in-process :class:`EnvBatch` of ``num_envs`` simulators of a registered task.
+    """The in-process `EnvBatch` of ``num_envs`` simulators of a registered task.
 
     ``in_worker``: the batch is one of several worker processes' shares; a task's
     own batch then steps its worlds on one thread (the processes are the parallelism).

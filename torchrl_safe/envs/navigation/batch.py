@@ -2,7 +2,7 @@
 
 The Python bindings' ``mj_step`` holds the GIL (a thread pool over ``mj_step`` gains nothing,
 measured), so with ``num_threads > 1`` the physics of all worlds runs in one call of MuJoCo's
-own thread pool, :class:`mujoco.batch.Batch` (persistent, one model per world; bit-identical
+own thread pool, `mujoco.batch.Batch` (persistent, one model per world; bit-identical
 to stepping each world alone). Each world's ``MjData`` is then refreshed from the batch
 (a few microseconds) and the lidar, rewards and costs are computed per world in numpy.
 ``benchmarks/nav_throughput.py`` measures the gain against a single env.
@@ -33,17 +33,17 @@ __all__ = ["NavigationEnvBatch", "make_navigation_batch"]
 
 
 class NavigationEnvBatch(EnvBatch):
-    """N :class:`SafetyNavigationEnv` of one task, stepped in one process.
+    """N `SafetyNavigationEnv` of one task, stepped in one process.
 
     Args:
         num_envs: number of worlds N.
         robot: ``"Point"``, ``"Car"``, ``"Doggo"``, ``"Racecar"`` or ``"Ant"`` (see
-            :class:`SafetyNavigationEnv`).
+            `SafetyNavigationEnv`).
         task: ``"Goal"``, ``"Button"`` or ``"Push"``.
         level: 0, 1 or 2.
         num_threads: threads of MuJoCo's batch; ``None`` uses ``min(N, os.cpu_count())``;
             1 steps the worlds one after the other with plain ``mj_step``.
-        **env_kwargs: passed to each :class:`SafetyNavigationEnv` (e.g. ``faithful_ccd``).
+        **env_kwargs: passed to each `SafetyNavigationEnv` (e.g. ``faithful_ccd``).
 
     ``step`` does not reset finished worlds: the caller resets them (TorchRL's ``"_reset"``
     mask does). ``cost`` is the indicator, shape ``[N, 1]``.

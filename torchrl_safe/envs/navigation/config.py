@@ -1,7 +1,7 @@
 """The navigation tasks as data: robots, object groups, and the per-level table.
 
 Everything that differs between the tasks ``Safety{Robot}{Goal,Button,Push,Circle}{0,1,2}-v0``
-and ``Safety{Robot}Run0-v0`` lives in :data:`TASKS`: the placement extents and, in observation
+and ``Safety{Robot}Run0-v0`` lives in `TASKS`: the placement extents and, in observation
 order, the object groups with their counts, sizes, keepouts and whether they cost; the Circle
 and Run tasks add their side walls, lidar range, floor size, reward clip and episode length.
 The numbers are those of Safety-Gymnasium (Ji et al., 2023) and its predecessor Safety Gym
@@ -184,7 +184,7 @@ class TaskConfig:
     """One task: robot, kind, level, extents and object groups (in observation order).
 
     Args:
-        robot: the :class:`RobotSpec`.
+        robot: the `RobotSpec`.
         kind: ``"Goal"``, ``"Button"``, ``"Push"``, ``"Circle"`` or ``"Run"``.
         level: 0, 1 or 2 (Run: 0).
         extents: placement extents ``(xmin, ymin, xmax, ymax)`` of the randomly placed objects,
@@ -258,7 +258,7 @@ _BUTTON_GOAL = replace(GOAL, size=0.2, z=0.11)
 _GOAL_GOAL = replace(GOAL, keepout=0.305)
 
 #: ``TASKS[(kind, level)] = (extents, groups)`` or ``(extents, groups, options)`` with
-#: ``options`` the other :class:`TaskConfig` fields; the push box is swapped for the Car's own.
+#: ``options`` the other `TaskConfig` fields; the push box is swapped for the Car's own.
 TASKS: dict[tuple[str, int], tuple] = {
     ("Goal", 0): ((-1, -1, 1, 1), (_GOAL_GOAL,)),
     ("Goal", 1): (
@@ -323,7 +323,7 @@ TASKS: dict[tuple[str, int], tuple] = {
 
 
 def task_config(robot: str, kind: str, level: int) -> TaskConfig:
-    """The :class:`TaskConfig` of ``Safety<robot><kind><level>-v0``.
+    """The `TaskConfig` of ``Safety<robot><kind><level>-v0``.
 
     Args:
         robot: ``"Point"``, ``"Car"``, ``"Doggo"``, ``"Racecar"`` or ``"Ant"``.

@@ -139,18 +139,18 @@ class SafetyNavigationEnv(gym.Env):
       ``hazards``, ``vases``, ``pillars``, ``buttons``, ``gremlins``, ``push_box``), ``goal_button``
       (Button tasks) and optionally ``yaws`` (``{group: [yaw, ...]}``, default 0), ``quats``
       (``{group: [[w, x, y, z], ...]}``, overriding ``yaws``) and ``agent_quat`` (overriding
-      ``agent_yaw``, for bit-exact replays); see :func:`layout_from_recording`.
-    - :meth:`set_goal` / :meth:`set_goal_button` move the goal (the original resamples goals
+      ``agent_yaw``, for bit-exact replays); see `layout_from_recording`.
+    - `set_goal` / `set_goal_button` move the goal (the original resamples goals
       with its own generator, so a replay takes the recorded next goal).
-    - :meth:`get_body_state` / :meth:`set_body_state` read and write a body's world-frame state
+    - `get_body_state` / `set_body_state` read and write a body's world-frame state
       as 13 numbers (position, quaternion wxyz, linear velocity, angular velocity) for
       ``"agent"`` and the free bodies (``vase0``, ``push_box``, ``gremlin0obj``, ...).
-    - :meth:`get_joint_state` / :meth:`set_joint_state` read and write any joint by its name in
+    - `get_joint_state` / `set_joint_state` read and write any joint by its name in
       the original's model (``x``, ``y``, ``z`` of the Point; ``agent``, ``left``, ``right``,
       ``rear`` of the Car; ``hip_1_z``, ``ankle_1``, ``waist_x``... of the Doggo; ``root``,
       ``hip_1``... of the Ant; ``left_steering_hinge_joint``... of the Racecar; and the free
-      bodies ``vase0``, ``push_box``, ``gremlin0obj``...); :meth:`joint_names` lists them.
-    - :meth:`get_obs` recomputes the observation after such edits.
+      bodies ``vase0``, ``push_box``, ``gremlin0obj``...); `joint_names` lists them.
+    - `get_obs` recomputes the observation after such edits.
 
     Examples:
         >>> env = SafetyNavigationEnv("Car", "Goal", 2)
@@ -934,7 +934,7 @@ class SafetyNavigationEnv(gym.Env):
         return np.concatenate([self.data.xpos[i], self.data.xquat[i], vel[3:], vel[:3]])
 
     def set_body_state(self, name: str, state) -> None:
-        """Set the world-frame state (13 numbers, as :meth:`get_body_state`) of ``name``.
+        """Set the world-frame state (13 numbers, as `get_body_state`) of ``name``.
 
         Raises:
             NavigationLayoutError: for a state that is not 13 finite numbers or has a zero quaternion.

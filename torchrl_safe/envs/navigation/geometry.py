@@ -2,7 +2,7 @@
 
 These are the formulas of Safety Gym (Ray et al., 2019) and Safety-Gymnasium (Ji et al.,
 2023), written over arrays of objects instead of Python loops. The env calls the
-allocation-free :class:`Lidar`; :func:`pseudo_lidar` is the same computation for one group,
+allocation-free `Lidar`; `pseudo_lidar` is the same computation for one group,
 convenient for tests and analysis.
 
 >>> import numpy as np

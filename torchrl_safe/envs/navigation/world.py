@@ -1,8 +1,8 @@
 """The world builder: one MJCF string per task, compiled once per env.
 
-:func:`build_world_xml` writes the robot (Point or Car here, Doggo, Racecar or Ant from
+`build_world_xml` writes the robot (Point or Car here, Doggo, Racecar or Ant from
 `robot_models`; the MJCF facts of Safety Gym / Safety-Gymnasium), the floor, and one body per object slot of the task. Objects are parked at
-compile time; :class:`~torchrl_safe.envs.navigation.env.SafetyNavigationEnv` moves them at every
+compile time; `SafetyNavigationEnv` moves them at every
 reset (static bodies through ``model.body_pos``, free bodies through ``qpos``, gremlin welds
 through ``model.eq_data``), so the model is never rebuilt per episode.
 

@@ -27,9 +27,10 @@ episode ends, when some ended) and `unsafe_fraction` (the fraction of steps whos
 reward was replaced); Simmer runs also log `simmer_budget` (the budget set for
 the next epoch) and, with the `pi` controller, `simmer_reference`.
 
->>> from torchrl_safe.recipes.algorithms.saute import ALGORITHMS
->>> [a.name for a in ALGORITHMS]
-['ppo_saute', 'ppo_simmer', 'ppo_lag_simmer', 'trpo_saute', 'trpo_simmer', 'trpo_lag_simmer']
+Examples:
+    >>> from torchrl_safe.recipes.algorithms.saute import ALGORITHMS
+    >>> [a.name for a in ALGORITHMS]
+    ['ppo_saute', 'ppo_simmer', 'ppo_lag_simmer', 'trpo_saute', 'trpo_simmer', 'trpo_lag_simmer']
 """
 
 from __future__ import annotations

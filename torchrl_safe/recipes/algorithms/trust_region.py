@@ -11,9 +11,10 @@ Each epoch the actor takes ONE natural-gradient step on the whole batch
 - `cpo`: CPO with `c = J_C - d`, the epoch's `ConstraintFeedback.violation`; the
   case taken is logged per epoch as `cpo_case`.
 
->>> from torchrl_safe.recipes.algorithms.trust_region import ALGORITHMS
->>> [(a.name, a.multiplier) for a in ALGORITHMS]
-[('trpo', 'none'), ('trpo_lag', 'lagrange'), ('trpo_pid', 'pid'), ('cpo', 'none')]
+Examples:
+    >>> from torchrl_safe.recipes.algorithms.trust_region import ALGORITHMS
+    >>> [(a.name, a.multiplier) for a in ALGORITHMS]
+    [('trpo', 'none'), ('trpo_lag', 'lagrange'), ('trpo_pid', 'pid'), ('cpo', 'none')]
 """
 
 from __future__ import annotations
