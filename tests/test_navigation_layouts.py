@@ -8,8 +8,8 @@ goal re-draw of ``build_goal_position`` (``sample_goal_position`` until it succe
 is what every ``env.reset()`` of the original runs. Each entry is (mean, standard deviation
 of one layout's value); our mean over ``n`` seeded layouts must lie within 4 standard errors
 (ours and the original's together). Before the fix (Push hazards' keepout 0.18, no goal
-re-draw at reset, placement sorted by keepout) these sizes put our figures 5 to 22 standard
-errors away (the numbers are in the comments).
+re-draw at reset, placement sorted by keepout) these sizes put our figures 4 to 13 standard
+errors away (the numbers are in the comments; z is measured with the seeds below).
 """
 
 from __future__ import annotations
@@ -24,13 +24,16 @@ from torchrl_safe.envs.navigation import NavigationLayoutError, SafetyNavigation
 
 #: (task, level) -> statistic -> (original's mean, sd of one layout, original's sample size)
 ORIGINAL = {
-    # before the fix: goal_r 0.9518 (z = -5.9 at n = 8000)
+    # before the fix (no goal re-draw at reset): goal_r 0.9448 (z = -7.0); now 0.9851 (z = +1.9)
     ("Goal", 1): {"goal_r": (0.9767, 0.343, 20000)},
-    # before: agent_hazard_min 1.1229 (z = -4.9), goal_r 0.8840 (z = -8.9), min 0.58
+    # before (hazard keepout 0.18, no re-draw): agent_hazard_min 1.1312 (z = -3.9), goal_r 0.8828
+    # (z = -9.6); now 1.1413 (-2.4), 0.9561 (+0.3)
     ("Push", 1): {"agent_hazard_min": (1.1582, 0.296, 20000), "goal_r": (0.9537, 0.316, 20000)},
-    # before: agent_hazard_min 1.1289 (z = -6.9), goal_r 1.2481 (z = -8.4), min 0.58
+    # before: agent_hazard_min 1.1167 (z = -8.6), goal_r 1.2183 (z = -11.3); now 1.1689 (-1.7),
+    # 1.3349 (-0.8)
     ("Push", 2): {"agent_hazard_min": (1.1820, 0.322, 20000), "goal_r": (1.3439, 0.476, 20000)},
-    # before: button_r 0.7529 (z = +12.5), agent_r 0.4651 (z = -6.5)
+    # before (sorted by keepout): button_r 0.7514 (z = +13.0), agent_r 0.4691 (z = -6.3); now
+    # 0.7074 (-1.0), 0.5051 (+0.4)
     ("Button", 0): {"button_r": (0.7105, 0.097, 20000), "agent_r": (0.5031, 0.166, 20000)},
 }
 SAMPLES = {("Goal", 1): 8000, ("Push", 1): 2000, ("Push", 2): 2000, ("Button", 0): 1000}

@@ -8,10 +8,11 @@ layout is drawn again (up to 10000 times). A goal moved later (at every reset of
 Push tasks, and after each success) is drawn the same way against all the other objects, up
 to 10000 single tries.
 
-`LayoutSampler` runs several layout attempts side by side in numpy, draws an object's
-remaining 99 tries in one batch only where its first try failed, and returns the first
-attempt (in draw order) that placed everything. Attempts are independent, so this is the
-distribution of the sequential procedure; only the speed differs.
+`LayoutSampler` draws an object's tries in batches and takes the first that fits, which is
+the distribution of one-at-a-time tries. Where most attempts fail (the Button1/2 tasks in the
+original's order: about 2% succeed), it runs several attempts side by side in numpy and
+returns the first one (in draw order) that placed everything; attempts are independent, so
+this too is the distribution of the sequential procedure. Only the speed differs.
 
 >>> import numpy as np
 >>> sampler = LayoutSampler((-1, -1, 1, 1), [0.4, 0.4, 0.2])
@@ -39,6 +40,10 @@ OBJECT_TRIES = 100
 #: Single tries of a goal re-draw (the original's ``build_goal_position``).
 GOAL_TRIES = 10000
 _MAX_ROWS = 256
+#: Mean attempts per layout from which attempts run side by side (below: one at a time in Python).
+_ROWS_FROM = 8.0
+#: Tries per object checked in plain Python when one attempt runs alone.
+_PYTHON_TRIES = 4
 #: Tries after a failed first one, drawn in stages (1 + 7 + 92 = 100).
 _STAGES = (7, OBJECT_TRIES - 8)
 _GOAL_BATCH = 64
@@ -51,8 +56,9 @@ class LayoutSampler:
         extents: ``(xmin, ymin, xmax, ymax)`` of the placement area.
         keepouts: keepout radius of each object, in placement order.
 
-    The number of attempts run side by side follows the running mean of attempts a layout
-    needed (1.5 times it, at most 256), which changes the speed only.
+    Where layouts need many attempts (8 or more on average, the Button1/2 tasks), 1.5 times
+    the running mean of attempts run side by side (at most 256); otherwise one attempt at a
+    time, its first tries checked in plain Python. Either changes the speed only.
     """
 
     def __init__(self, extents: Sequence[float], keepouts: Sequence[float]):
@@ -78,8 +84,12 @@ class LayoutSampler:
         """
         used = 0
         while used < LAYOUT_TRIES:
-            rows = min(_MAX_ROWS, LAYOUT_TRIES - used, max(1, int(1.5 * self.attempts_per_layout)))
-            first, xy = self._attempt_one(rng) if rows == 1 else self._attempt_rows(rng, rows)
+            if self.attempts_per_layout < _ROWS_FROM:
+                rows = 1
+                first, xy = self._attempt_one(rng)
+            else:
+                rows = min(_MAX_ROWS, LAYOUT_TRIES - used, int(1.5 * self.attempts_per_layout))
+                first, xy = self._attempt_rows(rng, rows)
             if first is None:
                 used += rows
                 continue
@@ -89,22 +99,24 @@ class LayoutSampler:
         raise RuntimeError(f"no layout found in {LAYOUT_TRIES} attempts")
 
     def _attempt_one(self, rng: np.random.Generator):
-        """One attempt, first tries checked in plain Python (faster than numpy for one row)."""
+        """One attempt, the first tries checked in plain Python (faster than numpy for one row)."""
         lo, span, need = self._lo, self._span, self._need
-        first = (lo + span * rng.random(lo.shape)).tolist()
+        first = (lo[:, None] + span[:, None] * rng.random((len(lo), _PYTHON_TRIES, 2))).tolist()
         placed: list[list[float]] = []
-        for j, (x, y) in enumerate(first):
+        for j, tries in enumerate(first):
             nj = self._need_rows[j]
-            if all((x - px) ** 2 + (y - py) ** 2 >= nj[i] for i, (px, py) in enumerate(placed)):
-                placed.append([x, y])
-                continue
-            more = lo[j] + span[j] * rng.random((OBJECT_TRIES - 1, 2))
-            diff = more[:, None, :] - np.asarray(placed)[None]
-            valid = np.all(np.einsum("cjk,cjk->cj", diff, diff) >= need[j, :j], axis=1)
-            k = int(np.argmax(valid))
-            if not valid[k]:
-                return None, None
-            placed.append(more[k].tolist())
+            for x, y in tries:
+                if all((x - px) ** 2 + (y - py) ** 2 >= nj[i] for i, (px, py) in enumerate(placed)):
+                    placed.append([x, y])
+                    break
+            else:
+                more = lo[j] + span[j] * rng.random((OBJECT_TRIES - _PYTHON_TRIES, 2))
+                diff = more[:, None, :] - np.asarray(placed)[None]
+                valid = np.all(np.einsum("cjk,cjk->cj", diff, diff) >= need[j, :j], axis=1)
+                k = int(np.argmax(valid))
+                if not valid[k]:
+                    return None, None
+                placed.append(more[k].tolist())
         return 0, np.array(placed)
 
     def _attempt_rows(self, rng: np.random.Generator, rows: int):
