@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import random
 
 import numpy as np
 import pytest
@@ -65,6 +66,38 @@ def test_layout_statistics_match_the_original(kind, level):
         se = sd * math.sqrt(1 / n + 1 / n_orig)
         z = (values[name].mean() - mean) / se
         assert abs(z) < 4, f"{kind}{level} {name}: ours {values[name].mean():.4f}, original {mean:.4f} (z = {z:+.1f})"
+
+
+def _reference_layout(rng: random.Random, extents, keepouts) -> list[tuple[float, float]]:
+    """The original's documented sampler, written out plainly: objects in turn, the first of up
+    to 100 uniform tries in the extents shrunk by the keepout that is at least the sum of the
+    keepouts away from every placed object, the whole layout again (up to 10000 times) when an
+    object finds no place."""
+    xmin, ymin, xmax, ymax = extents
+    for _ in range(10000):
+        placed: list[tuple[float, float, float]] = []
+        for k in keepouts:
+            for _ in range(100):
+                x, y = rng.uniform(xmin + k, xmax - k), rng.uniform(ymin + k, ymax - k)
+                if all(math.hypot(x - px, y - py) >= k + pk for pk, px, py in placed):
+                    placed.append((k, x, y))
+                    break
+            else:
+                break
+        else:
+            return [(x, y) for _, x, y in placed]
+    raise RuntimeError("no layout")
+
+
+def test_reference_sampler_reproduces_the_originals_figures():
+    # the plain reference (which gave the Button1/2 figures) against the original's own on Button0
+    rng = random.Random(11)
+    keepouts = [0.4] + [0.2] * 4 + [0.4]  # agent, 4 buttons, goal
+    lays = np.array([_reference_layout(rng, (-1, -1, 1, 1), keepouts) for _ in range(1000)])
+    values = {"button_r": np.hypot(*lays[:, 1:5].transpose(2, 0, 1)).mean(1), "agent_r": np.hypot(*lays[:, 0].T)}
+    for name, (mean, sd, n_orig) in ORIGINAL[("Button", 0)].items():
+        z = (values[name].mean() - mean) / (sd * math.sqrt(1 / 1000 + 1 / n_orig))
+        assert abs(z) < 4, f"reference {name}: {values[name].mean():.4f}, original {mean:.4f} (z = {z:+.1f})"
 
 
 @pytest.mark.parametrize("level", [1, 2])

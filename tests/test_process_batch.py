@@ -83,3 +83,17 @@ def _alive(pid: int) -> bool:
             return f.read().split()[2] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_reset_options_reach_the_workers():
+    from torchrl_safe.envs.navigation import SafetyNavigationEnv
+
+    ref = SafetyNavigationEnv("Point", "Goal", 1)
+    obs, _ = ref.reset(seed=8)
+    batch = ProcessEnvBatch("SafetyPointGoal1-v0", 2, num_workers=2)
+    try:
+        out = batch.reset(np.arange(2), [None, 5], options=[None, {"layout": ref.get_layout()}])
+        np.testing.assert_array_equal(out[1], obs)
+        assert not np.array_equal(out[0], obs)
+    finally:
+        batch.close()

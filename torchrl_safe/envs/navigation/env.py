@@ -393,12 +393,15 @@ class SafetyNavigationEnv(gym.Env):
                 raise NavigationLayoutError(f"layout[{g.name!r}] has non-finite entries.")
             self._check_in_arena(g.name, pos)
             out[g.name] = pos[:, :2].copy()
-            y = np.zeros(g.count) if g.name not in yaws_in else _numbers(f"layout['yaws'][{g.name!r}]", yaws_in[g.name]).reshape(-1)
+            y = np.zeros(g.count)
+            if g.name in yaws_in:
+                y = _numbers(f"layout['yaws'][{g.name!r}]", yaws_in[g.name]).reshape(-1)
             if y.shape != (g.count,) or not np.all(np.isfinite(y)):
                 raise NavigationLayoutError(f"yaws[{g.name!r}] must be {g.count} finite numbers, got {y.shape}.")
             yaws[g.name] = np.stack([yaw_quat(t) for t in y])
             if g.name in quats_in:
                 q = _numbers(f"layout['quats'][{g.name!r}]", quats_in[g.name])
+                q = q.reshape(-1, 4) if q.size == 4 * g.count else q
                 if q.shape != (g.count, 4) or not np.all(np.isfinite(q)) or np.any(np.linalg.norm(q, axis=1) == 0):
                     raise NavigationLayoutError(
                         f"quats[{g.name!r}] must be {g.count} non-zero finite quaternions [w, x, y, z], "
