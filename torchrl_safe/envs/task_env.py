@@ -1,7 +1,7 @@
 """The TorchRL env over a batch of simulators of one registered task.
 
-:class:`SafetyTaskEnv` is what :func:`torchrl_safe.envs.make_env` wraps in its
-transforms. It follows the cost convention of :mod:`torchrl_safe.envs.cost_spec`:
+`SafetyTaskEnv` is what `torchrl_safe.envs.make_env` wraps in its
+transforms. It follows the cost convention of `torchrl_safe.envs.cost_spec`:
 ``"cost"`` sits in the reward spec beside ``"reward"``, float32, shape
 ``[*batch, m]``.
 
@@ -45,14 +45,14 @@ class SafetyTaskEnv(EnvBase):
             (``batch_size=[]``); ``N > 1`` gives ``batch_size=[N]``.
         device: device of the output tensors.
         max_episode_steps: time limit; defaults to the task's (1000).
-        num_workers: processes stepping the simulators (:class:`~torchrl_safe.envs.process_batch.ProcessEnvBatch`);
+        num_workers: processes stepping the simulators (`ProcessEnvBatch`);
             ``1`` (default) steps them in this process.
         step_timeout: with ``num_workers > 1``, seconds to wait for a worker's answer before
             raising ``TimeoutError`` naming it; ``None`` waits as long as it lives.
         **task_kwargs: passed to the task's entry point (e.g. ``velocity_threshold``).
 
     Each sub-env keeps its own episode: a ``"_reset"`` mask resets only the
-    sub-envs it marks, and seeds set by :meth:`set_seed` (``seed + i`` for
+    sub-envs it marks, and seeds set by `set_seed` (``seed + i`` for
     sub-env ``i``) apply to their next reset. Observations are float32.
 
     ``reset(options=...)`` passes gymnasium reset options to the simulators: a dict for every
@@ -178,8 +178,15 @@ class SafetyTaskEnv(EnvBase):
             f"dicts or None, got {type(options).__name__}."
         )
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action").detach().cpu().numpy().astype(np.float64).reshape(self.num_envs, -1)
+    def step_arrays(self, action: np.ndarray):
+        """One step of every sub-env on plain arrays: `action` `[num_envs, act]` gives
+        `(observation, reward, cost, terminated, truncated)` as numpy arrays, the time limit applied.
+
+        A non-finite action raises `ValueError` naming the sub-env; finite actions are
+        clipped to the action bounds. What `_step` does before it wraps the result in a
+        TensorDict; the recipes' lean rollout loop (`torchrl_safe.recipes.rollout`) calls it directly.
+        """
+        action = np.asarray(action, dtype=np.float64).reshape(self.num_envs, -1)
         finite = np.isfinite(action).all(axis=1)
         if not finite.all():
             bad = int(np.flatnonzero(~finite)[0])
@@ -189,6 +196,11 @@ class SafetyTaskEnv(EnvBase):
         self._elapsed += 1
         truncated = truncated | (self._elapsed >= self.max_episode_steps)
         self._obs[:] = obs
+        return self._obs, reward, cost, terminated, truncated
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").detach().cpu().numpy().reshape(self.num_envs, -1)
+        _, reward, cost, terminated, truncated = self.step_arrays(action)
         shape = self.batch_size
         dev = self.device
         terminated_t = torch.from_numpy(terminated).reshape(*shape, 1)
