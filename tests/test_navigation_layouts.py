@@ -2,8 +2,7 @@
 
 The figures in ``ORIGINAL`` were measured from Safety-Gymnasium 1.0.0 itself (the venv that
 ``/work/shared/tools/anchor_setup.sh`` builds) with ``benchmarks/layout_stats_original.py``:
-for each task, ``env.reset(seed=12345)`` once, then 20,000 layouts (10,000 for Button1/2)
-drawn by its own ``RandomGenerator.build_layout()`` followed, for Goal and Push tasks, by the
+for each task, ``env.reset(seed=12345)`` once, then 20,000 layouts drawn by its own ``RandomGenerator.build_layout()`` followed, for Goal and Push tasks, by the
 goal re-draw of ``build_goal_position`` (``sample_goal_position`` until it succeeds), which
 is what every ``env.reset()`` of the original runs. Each entry is (mean, standard deviation
 of one layout's value); our mean over ``n`` seeded layouts must lie within 4 standard errors
@@ -36,8 +35,15 @@ ORIGINAL = {
     # before (sorted by keepout): button_r 0.7514 (z = +13.0), agent_r 0.4691 (z = -6.3); now
     # 0.7074 (-1.0), 0.5051 (+0.4)
     ("Button", 0): {"button_r": (0.7105, 0.097, 20000), "agent_r": (0.5031, 0.166, 20000)},
+    # Button1/2: the original's sampler takes 0.6 s a layout there; these are 10,000 layouts of
+    # the plain reference below (random.Random(777)), whose figures 400 layouts of the
+    # original's own sampler match (button_r 1.0341 and 1.2740: z = -0.9 and +1.5).
+    # before (sorted by keepout): button_r 1.1644 (z = +11.5) and 1.3823 (z = +9.6)
+    ("Button", 1): {"button_r": (1.0422, 0.181, 10000)},
+    ("Button", 2): {"button_r": (1.2573, 0.221, 10000)},
 }
-SAMPLES = {("Goal", 1): 8000, ("Push", 1): 2000, ("Push", 2): 2000, ("Button", 0): 1000}
+SAMPLES = {("Goal", 1): 8000, ("Push", 1): 2000, ("Push", 2): 2000, ("Button", 0): 1000, ("Button", 1): 300,
+           ("Button", 2): 300}
 
 
 def _layout_values(env: SafetyNavigationEnv, n: int) -> dict[str, np.ndarray]:
