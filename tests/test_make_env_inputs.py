@@ -101,6 +101,12 @@ def test_huge_finite_actions_are_clipped_to_the_bounds(env_id):
     for key in ("observation", "reward", "cost"):
         torch.testing.assert_close(out[0][key], out[1][key], rtol=0, atol=0)
     assert torch.isfinite(out[0]["reward"]).all()
+    # the caller's action is clipped in a copy, never in place
+    base = make_env(env_id, seed=3).base_env
+    base.reset()
+    action = np.full((1, base.action_spec.shape[-1]), 1e30)
+    base.step_arrays(action)
+    assert (action == 1e30).all()
 
 
 def test_gym_envs_raise_on_nan_actions():

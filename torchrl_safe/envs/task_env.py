@@ -186,7 +186,7 @@ class SafetyTaskEnv(EnvBase):
         clipped to the action bounds. What `_step` does before it wraps the result in a
         TensorDict; the recipes' lean rollout loop (`torchrl_safe.recipes.rollout`) calls it directly.
         """
-        action = np.asarray(action, dtype=np.float64).reshape(self.num_envs, -1)
+        action = np.array(action, dtype=np.float64).reshape(self.num_envs, -1)  # a copy: clipped below
         finite = np.isfinite(action).all(axis=1)
         if not finite.all():
             bad = int(np.flatnonzero(~finite)[0])
