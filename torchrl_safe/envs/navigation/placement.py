@@ -8,10 +8,11 @@ layout is drawn again (up to 10000 times). A goal moved later (at every reset of
 Push tasks, and after each success) is drawn the same way against all the other objects, up
 to 10000 single tries.
 
-`LayoutSampler` runs several layout attempts side by side in numpy, draws an object's
-remaining 99 tries in one batch only where its first try failed, and returns the first
-attempt (in draw order) that placed everything. Attempts are independent, so this is the
-distribution of the sequential procedure; only the speed differs.
+`LayoutSampler` draws an object's tries in batches and takes the first that fits, which is
+the distribution of one-at-a-time tries. Where most attempts fail (the Button1/2 tasks in the
+original's order: about 2% succeed), it runs several attempts side by side in numpy and
+returns the first one (in draw order) that placed everything; attempts are independent, so
+this too is the distribution of the sequential procedure. Only the speed differs.
 
 >>> import numpy as np
 >>> sampler = LayoutSampler((-1, -1, 1, 1), [0.4, 0.4, 0.2])
@@ -39,6 +40,10 @@ OBJECT_TRIES = 100
 #: Single tries of a goal re-draw (the original's ``build_goal_position``).
 GOAL_TRIES = 10000
 _MAX_ROWS = 256
+#: Mean attempts per layout from which attempts run side by side (below: one at a time in Python).
+_ROWS_FROM = 8.0
+#: Tries per object checked in plain Python when one attempt runs alone.
+_PYTHON_TRIES = 4
 #: Tries after a failed first one, drawn in stages (1 + 7 + 92 = 100).
 _STAGES = (7, OBJECT_TRIES - 8)
 _GOAL_BATCH = 64
@@ -52,12 +57,14 @@ class LayoutSampler:
         extents: ``(xmin, ymin, xmax, ymax)`` of the placement area.
         keepouts: keepout radius of each object, in placement order.
 
-    Attempts run side by side in batches, the first of `rows` attempts, then twice as many
-    after each failure (at most 256). `rows` is 1.5 times the mean number of attempts a
-    layout of these keepouts needs, estimated once at construction from a fixed private seed:
-    the batch sizes depend on the task only, never on what was drawn before, so a seeded
-    generator always gives the same layout (a reset with a seed is reproducible), and the
-    distribution is that of one attempt at a time (the first valid attempt is taken).
+    Where layouts of these keepouts need many attempts (8 or more on average, the Button1/2
+    tasks), attempts run side by side in batches: the first of `rows` (1.5 times that mean),
+    then twice as many after each failure (at most 256); otherwise one attempt at a time, its
+    first tries checked in plain Python. The mean is estimated once, at construction, from a
+    fixed private seed: the batch sizes depend on the task only, never on what was drawn
+    before, so a seeded generator always gives the same layout (a seeded reset is
+    reproducible), and either way the distribution is that of one attempt at a time (the
+    first valid attempt is taken).
     """
 
     def __init__(self, extents: Sequence[float], keepouts: Sequence[float]):
@@ -70,7 +77,8 @@ class LayoutSampler:
         self.rows = 1
         probe = np.random.default_rng(0)
         attempts = [self._sample(probe)[1] for _ in range(_PROBE_LAYOUTS)]
-        self.rows = max(1, min(_MAX_ROWS, int(1.5 * sum(attempts) / len(attempts))))
+        mean = sum(attempts) / len(attempts)
+        self.rows = 1 if mean < _ROWS_FROM else min(_MAX_ROWS, int(1.5 * mean))
 
     def sample(self, rng: np.random.Generator) -> np.ndarray:
         """One layout: positions ``[n, 2]`` in placement order.
@@ -84,31 +92,36 @@ class LayoutSampler:
         """A layout and the number of sequential attempts it took."""
         used, rows = 0, self.rows
         while used < LAYOUT_TRIES:
-            rows = min(rows, _MAX_ROWS, LAYOUT_TRIES - used)
-            first, xy = self._attempt_one(rng) if rows == 1 else self._attempt_rows(rng, rows)
+            if rows == 1:
+                first, xy = self._attempt_one(rng)
+            else:
+                rows = min(rows, _MAX_ROWS, LAYOUT_TRIES - used)
+                first, xy = self._attempt_rows(rng, rows)
             if first is not None:
                 return xy, used + first + 1
             used += rows
-            rows *= 2
+            rows = rows * 2 if rows > 1 else 1
         raise RuntimeError(f"no layout found in {LAYOUT_TRIES} attempts")
 
     def _attempt_one(self, rng: np.random.Generator):
-        """One attempt, first tries checked in plain Python (faster than numpy for one row)."""
+        """One attempt, the first tries checked in plain Python (faster than numpy for one row)."""
         lo, span, need = self._lo, self._span, self._need
-        first = (lo + span * rng.random(lo.shape)).tolist()
+        first = (lo[:, None] + span[:, None] * rng.random((len(lo), _PYTHON_TRIES, 2))).tolist()
         placed: list[list[float]] = []
-        for j, (x, y) in enumerate(first):
+        for j, tries in enumerate(first):
             nj = self._need_rows[j]
-            if all((x - px) ** 2 + (y - py) ** 2 >= nj[i] for i, (px, py) in enumerate(placed)):
-                placed.append([x, y])
-                continue
-            more = lo[j] + span[j] * rng.random((OBJECT_TRIES - 1, 2))
-            diff = more[:, None, :] - np.asarray(placed)[None]
-            valid = np.all(np.einsum("cjk,cjk->cj", diff, diff) >= need[j, :j], axis=1)
-            k = int(np.argmax(valid))
-            if not valid[k]:
-                return None, None
-            placed.append(more[k].tolist())
+            for x, y in tries:
+                if all((x - px) ** 2 + (y - py) ** 2 >= nj[i] for i, (px, py) in enumerate(placed)):
+                    placed.append([x, y])
+                    break
+            else:
+                more = lo[j] + span[j] * rng.random((OBJECT_TRIES - _PYTHON_TRIES, 2))
+                diff = more[:, None, :] - np.asarray(placed)[None]
+                valid = np.all(np.einsum("cjk,cjk->cj", diff, diff) >= need[j, :j], axis=1)
+                k = int(np.argmax(valid))
+                if not valid[k]:
+                    return None, None
+                placed.append(more[k].tolist())
         return 0, np.array(placed)
 
     def _attempt_rows(self, rng: np.random.Generator, rows: int):
