@@ -25,6 +25,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
+from torch.nn import functional as F
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOperator
 
@@ -64,6 +65,24 @@ class GaussianHead(nn.Module):
         return loc, self.log_std.exp().expand_as(loc)
 
 
+def _plain_layers(mlp: nn.Module):
+    """`[(weight, bias, activation)]` of an `nn.Sequential` of `Linear (Tanh|ReLU Linear)*` (the last
+    activation `None`), or `None` for anything else."""
+    if type(mlp) not in (nn.Sequential, MLP) or getattr(mlp, "_reshape_out", False) or len(mlp) % 2 == 0:
+        return None
+    layers = []
+    for i, module in enumerate(mlp):
+        if i % 2 == 0:
+            if type(module) is not nn.Linear or module.bias is None:
+                return None
+            layers.append([module.weight, module.bias, None])
+        elif type(module) in (nn.Tanh, nn.ReLU):
+            layers[-1][2] = torch.tanh if type(module) is nn.Tanh else torch.relu
+        else:
+            return None
+    return [tuple(layer) for layer in layers]
+
+
 class GaussianPolicy(TensorDictModuleBase):
     """The actor's Gaussian policy with plain tensor operations, for collecting rollouts.
 
@@ -89,10 +108,23 @@ class GaussianPolicy(TensorDictModuleBase):
         self.head = head
         self.in_keys = [obs_key]
         self.out_keys = ["loc", "scale", "action", "action_log_prob"]
+        self._layers = _plain_layers(head.mean)
+
+    def _head(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """`head(obs)`; for a plain `Linear (activation Linear)*` MLP, the same functional calls
+        without the modules' call overhead (bit for bit the modules' result)."""
+        if self._layers is None:
+            return self.head(obs)
+        x = obs
+        *hidden, last = self._layers
+        for weight, bias, activation in hidden:
+            x = activation(F.linear(x, weight, bias))
+        loc = F.linear(x, last[0], last[1])
+        return loc, self.head.log_std.exp().expand_as(loc)
 
     def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """`(loc, scale, action, action_log_prob)` for `obs`, on plain tensors (what `forward` writes)."""
-        loc, scale = self.head(obs)
+        loc, scale = self._head(obs)
         if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN):
             action = loc
         else:

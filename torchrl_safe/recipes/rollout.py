@@ -125,32 +125,31 @@ class EpochCollector:
         root = {k: buffer(k) for k in _ROOT if k != "action_log_prob"}
         root["action_log_prob"] = torch.empty(lead)
         nxt = {k: buffer(k) for k in _NEXT}
+        # the buffers by name once: per step, one indexed copy each
+        r_obs, r_count, r_rew, r_cost, r_act, r_loc, r_scale, r_logp = (root[k] for k in _ROOT)
+        n_obs, n_count, n_rew, n_cost, n_reward, n_c, n_done, n_term, n_trunc = (nxt[k] for k in _NEXT)
+        obs_shape, one, costs = (*shape, -1), (*shape, 1), (*shape, num_costs)
         tick = max(1, steps // 50)
         with set_exploration_type(ExplorationType.RANDOM):
             for t in range(steps):
                 loc, scale, action, log_prob = self.policy.act(obs)
-                for key, value in (("observation", obs), ("step_count", step_count), (EPISODE_REWARD_KEY, ep_reward),
-                                   (EPISODE_COST_KEY, ep_cost), ("action", action), ("loc", loc), ("scale", scale),
-                                   ("action_log_prob", log_prob)):
-                    root[key][t] = value
+                r_obs[t], r_count[t], r_rew[t], r_cost[t] = obs, step_count, ep_reward, ep_cost
+                r_act[t], r_loc[t], r_scale[t], r_logp[t] = action, loc, scale, log_prob
                 raw, reward, cost, terminated, truncated = base.step_arrays(action.numpy().reshape(n, -1))
                 if not np.isfinite(raw).all():
                     bad = int(np.flatnonzero(~np.isfinite(raw).all(-1))[0])
                     raise NonFiniteObservation(f"non-finite observation from sub-env {bad} at step {t + 1} of the epoch")
-                next_obs = torch.from_numpy(raw.copy()).reshape(*shape, -1)
+                next_obs = torch.from_numpy(raw.copy()).reshape(obs_shape)
                 if norm is not None:
                     next_obs = norm._apply_transform(next_obs)
-                reward = torch.from_numpy(reward.astype(np.float32)).reshape(*shape, 1)
-                cost = torch.from_numpy(cost.astype(np.float32)).reshape(*shape, -1)
-                terminated = torch.from_numpy(terminated).reshape(*shape, 1)
-                truncated = torch.from_numpy(truncated).reshape(*shape, 1)
+                reward = torch.from_numpy(reward.astype(np.float32)).reshape(one)
+                cost = torch.from_numpy(cost.astype(np.float32)).reshape(costs)
+                terminated = torch.from_numpy(terminated).reshape(one)
+                truncated = torch.from_numpy(truncated).reshape(one)
                 done = terminated | truncated
                 step_count, ep_reward, ep_cost = step_count + 1, ep_reward + reward, ep_cost + cost
-                for key, value in (("observation", next_obs), ("step_count", step_count),
-                                   (EPISODE_REWARD_KEY, ep_reward), (EPISODE_COST_KEY, ep_cost), ("reward", reward),
-                                   (COST_KEY, cost), ("done", done), ("terminated", terminated),
-                                   ("truncated", truncated)):
-                    nxt[key][t] = value
+                n_obs[t], n_count[t], n_rew[t], n_cost[t] = next_obs, step_count, ep_reward, ep_cost
+                n_reward[t], n_c[t], n_done[t], n_term[t], n_trunc[t] = reward, cost, done, terminated, truncated
                 obs = next_obs
                 if bool(done.any()):  # the env's own partial reset, as step_and_maybe_reset does
                     carrier = self.env.reset(TensorDict(

@@ -73,38 +73,43 @@ class RunningObservationNorm(Transform):
         n = flat.shape[0]
         if n == 0:
             return
-        if self.loc.numel() != flat.shape[-1]:
-            if self.count > 0:
+        buffers = self._buffers  # read once: a module attribute lookup costs more than these small ops
+        if buffers["loc"].numel() != flat.shape[-1]:
+            if buffers["count"] > 0:
                 raise ValueError(
-                    f"RunningObservationNorm: observation size changed from {self.loc.numel()} to {flat.shape[-1]}."
+                    f"RunningObservationNorm: observation size changed from {buffers['loc'].numel()} to {flat.shape[-1]}."
                 )
             self.loc = torch.zeros(flat.shape[-1], dtype=torch.float64, device=flat.device)
             self.m2 = torch.zeros_like(self.loc)
+        loc, m2, count = buffers["loc"], buffers["m2"], buffers["count"]
         if n == 1:  # Welford's update, the common case of an unbatched env
             x = flat[0]
-            self.count.add_(1.0)
-            delta = x - self.loc
-            self.loc.add_(delta / self.count)
-            self.m2.addcmul_(delta, x - self.loc)
+            count.add_(1.0)
+            delta = x - loc
+            loc.add_(delta / count)
+            m2.addcmul_(delta, x - loc)
             return
         # Chan et al.'s parallel combination
-        total = self.count + n
+        total = count + n
         mean = flat.mean(0)
-        delta = mean - self.loc
-        self.loc.add_(delta * (n / total))
-        self.m2.add_(((flat - mean) ** 2).sum(0) + delta**2 * (self.count * n / total))
-        self.count.copy_(total)
+        delta = mean - loc
+        loc.add_(delta * (n / total))
+        m2.add_(((flat - mean) ** 2).sum(0) + delta**2 * (count * n / total))
+        count.copy_(total)
 
     def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
-        if not bool(self.frozen):
+        if not self._buffers["frozen"].item():
             self._update(obs)
             return self._normalise(obs, seen=True)
         return self._normalise(obs)
 
     def _normalise(self, obs: torch.Tensor, seen: bool = False) -> torch.Tensor:
-        if not seen and self.count == 0:
+        buffers = self._buffers
+        count = buffers["count"]
+        if not seen and count == 0:
             return obs
-        out = ((obs - self.loc) / self.scale).to(obs.dtype)
+        scale = (buffers["m2"] / count.clamp_min(1.0)).sqrt() + self.eps  # `scale`, without the lookups
+        out = ((obs - buffers["loc"]) / scale).to(obs.dtype)
         if self.clip is not None:
             out = out.clamp(-self.clip, self.clip)
         return out
