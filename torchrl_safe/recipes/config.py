@@ -100,6 +100,14 @@ class TrainConfig:
     - `simmer_levels`: the `pi` staircase levels; `None`: 6 levels from the initial budget to `cost_limit`.
     - `simmer_kp`, `simmer_ki`, `simmer_kaw`: the controller gains; `None`: the controller's defaults.
     - `simmer_polyak`, `simmer_max_step`: the error filter's weight and the bound on the correction per epoch.
+    - Off-policy (`sac_lag`, `td3_lag`, `ddpg_lag`, ...; `minibatch_size` is the replay sample,
+      `update_iters` the gradient steps per update cycle): `replay_size` (replay buffer capacity),
+      `update_every` (env steps between update cycles, all envs together; OmniSafe `update_cycle`),
+      `start_learning_steps` (uniform random actions and no updates before), `polyak` (target nets' tau),
+      `policy_delay` (gradient steps per actor step and target update), `sac_alpha`, `auto_alpha`
+      (SAC's entropy weight), `exploration_noise` (TD3/DDPG Gaussian action noise), `policy_noise`,
+      `noise_clip` (TD3's target smoothing), `lambda_warmup_epochs` (epochs before the multiplier moves),
+      `save_buffer` (checkpoints hold the replay buffer: exact resume).
     """
 
     algo: str = "ppo_lag"
@@ -174,6 +182,19 @@ class TrainConfig:
     simmer_kaw: float | None = None
     simmer_polyak: float = 0.995
     simmer_max_step: float = 1.0
+    # -- off-policy (SAC, TD3, DDPG and their Lagrangian forms) --
+    replay_size: int = 1_000_000
+    update_every: int = 1
+    start_learning_steps: int = 10_000
+    polyak: float = 0.005
+    policy_delay: int = 2
+    sac_alpha: float = 0.2
+    auto_alpha: bool = False
+    exploration_noise: float = 0.1
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    lambda_warmup_epochs: int = 0
+    save_buffer: bool = False
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -232,6 +253,15 @@ PRESETS: dict[str, dict[str, Any]] = {
     # The IP3O release (Hazra et al. 2025): 5,000 steps per epoch, 10 update iterations, minibatch 64,
     # eta 20 (the rest as OmniSafe's). Any --algo runs with it, for comparisons at equal settings.
     "ip3o": {"steps_per_epoch": 5_000, "update_iters": 10, "minibatch_size": 64, "penalty_eta": 20.0},
+    # OmniSafe 0.5.0's off-policy defaults (SACLag/TD3Lag/DDPGLag.yaml): 2,000 steps per epoch, one gradient
+    # step of 256 samples per env step, 256x256 ReLU nets at lr 3e-4, polyak 0.005, 10,000 random steps,
+    # no observation normalisation or critic L2, multiplier frozen for 100 epochs. OmniSafe steps its
+    # multiplier (Adam, lr 1e-5) at every update cycle; ours steps once per epoch, so lambda_lr is
+    # 2,000 x 1e-5 (Adam moves about lr per step).
+    "omnisafe_offpolicy": {"steps_per_epoch": 2_000, "update_iters": 1, "minibatch_size": 256, "update_every": 1,
+                           "hidden_sizes": (256, 256), "activation": "relu", "actor_lr": 3e-4, "critic_lr": 3e-4,
+                           "normalize_obs": False, "critic_l2_coeff": 0.0, "lambda_lr": 0.02,
+                           "lambda_warmup_epochs": 100, "start_learning_steps": 10_000},
 }
 
 
@@ -354,7 +384,7 @@ def _check_values(cfg: TrainConfig) -> None:
 
     positive_int("total_steps", "steps_per_epoch", "num_envs", "update_iters", "minibatch_size", "episode_window",
                  "checkpoint_every", "pid_delay", "threads", "cg_iters", "backtrack_steps", "cpo_backtrack_steps",
-                 "fvp_subsample")
+                 "fvp_subsample", "replay_size", "update_every", "policy_delay")
     if not cfg.hidden_sizes or any(h < 1 for h in cfg.hidden_sizes):
         raise ValueError(f"hidden_sizes must be positive layer widths, got {list(cfg.hidden_sizes)}.")
     if cfg.steps_per_epoch % cfg.num_envs:
@@ -364,6 +394,12 @@ def _check_values(cfg: TrainConfig) -> None:
                          f"({cfg.steps_per_epoch}): {cfg.num_epochs or 1} epochs would not be {cfg.total_steps} steps.")
     if cfg.minibatch_size > cfg.steps_per_epoch:
         raise ValueError(f"minibatch_size ({cfg.minibatch_size}) exceeds steps_per_epoch ({cfg.steps_per_epoch}).")
+    if cfg.steps_per_epoch % cfg.update_every or cfg.update_every % cfg.num_envs:
+        raise ValueError(f"update_every ({cfg.update_every}) must divide steps_per_epoch ({cfg.steps_per_epoch}) "
+                         f"and be a multiple of num_envs ({cfg.num_envs}).")
+    if cfg.start_learning_steps < 0 or cfg.lambda_warmup_epochs < 0:
+        raise ValueError("start_learning_steps and lambda_warmup_epochs must be >= 0, got "
+                         f"{cfg.start_learning_steps} and {cfg.lambda_warmup_epochs}.")
     if cfg.eval_episodes < 0:
         raise ValueError(f"eval_episodes must be >= 0, got {cfg.eval_episodes}.")
     if cfg.seed < 0:
@@ -374,6 +410,8 @@ def _check_values(cfg: TrainConfig) -> None:
            "cg_damping", "penalty_eta", "celu_alpha", "pid_penalty_max", low=0.0, low_open=True)
     finite("gamma", "gae_lambda", "pid_ema_p", "pid_ema_d", "simmer_polyak", low=0.0, high=1.0)
     finite("backtrack_ratio", low=0.0, high=1.0, low_open=True, high_open=True)
+    finite("polyak", low=0.0, high=1.0, low_open=True)
+    finite("sac_alpha", "exploration_noise", "policy_noise", "noise_clip", low=0.0)
     finite("saute_gamma", low=0.0, high=1.0, low_open=True)
     finite("cost_limit", "critic_l2_coeff", "entropy_coeff", "lambda_init", "pid_kp", "pid_ki", "pid_kd",
            "pid_i_init", "simmer_max_step", "simmer_kp", "simmer_ki", "simmer_kaw", low=0.0)

@@ -22,6 +22,7 @@ from typing import Sequence
 import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
 from torch import nn
+from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
 __all__ = ["OffPolicyNetworks", "make_off_policy_networks"]
@@ -48,6 +49,7 @@ class OffPolicyNetworks:
     qvalue: TensorDictModule
     cost_qvalue: TensorDictModule
     stochastic: bool
+    action_spec: Bounded
 
     def modules(self) -> dict[str, nn.Module]:
         return {"actor": self.actor, "qvalue": self.qvalue, "cost_qvalue": self.cost_qvalue}
@@ -79,4 +81,5 @@ def make_off_policy_networks(obs_dim: int, act_dim: int, num_costs: int, hidden_
         return ValueOperator(MLP(in_features=obs_dim + act_dim, out_features=outputs, num_cells=list(hidden_sizes),
                                  activation_class=act), in_keys=["observation", "action"], out_keys=[out_key])
 
-    return OffPolicyNetworks(actor, q("state_action_value", 1), q("cost_state_action_value", num_costs), stochastic)
+    return OffPolicyNetworks(actor, q("state_action_value", 1), q("cost_state_action_value", num_costs), stochastic,
+                             Bounded(low, high, (act_dim,)))

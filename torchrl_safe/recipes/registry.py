@@ -14,12 +14,13 @@ True
 from __future__ import annotations
 
 from .algorithm import Algorithm
-from .algorithms import penalty, ppo, saute, trust_region
+from .algorithms import off_policy, penalty, ppo, saute, trust_region
 
 __all__ = ["ALGORITHMS", "get_algorithm", "register_algorithm"]
 
 ALGORITHMS: dict[str, Algorithm] = {
-    a.name: a for a in (*ppo.ALGORITHMS, *penalty.ALGORITHMS, *trust_region.ALGORITHMS, *saute.ALGORITHMS)
+    a.name: a for a in (*ppo.ALGORITHMS, *penalty.ALGORITHMS, *trust_region.ALGORITHMS, *saute.ALGORITHMS,
+                     *off_policy.ALGORITHMS)
 }
 
 

@@ -1,0 +1,74 @@
+"""The off-policy family: `sac`, `sac_lag`, `sac_pid`, `td3`, `td3_lag`, `td3_pid`, `ddpg`, `ddpg_lag`.
+
+Each trains one of `SACLagLoss`, `TD3LagLoss`, `DDPGLagLoss` (torchrl_safe.objectives.off_policy)
+in the off-policy loop (`torchrl_safe.recipes.off_policy.OffPolicyRun`, tag `off_policy`); they
+differ in the multiplier: none (the cost critic still learns), gradient (`*_lag`) or PID (`*_pid`).
+`make_loss(cfg, nets, num_costs)` receives the `OffPolicyNetworks`; `make_updater` returns an
+`OffPolicyUpdater`. OmniSafe's off-policy defaults are the `omnisafe_offpolicy` preset (the default
+of `torchrl-safe train` for these algorithms).
+
+>>> from torchrl_safe.recipes.algorithms.off_policy import SAC_LAG
+>>> SAC_LAG.multiplier, SAC_LAG.tags
+('lagrange', ('off_policy', 'stochastic'))
+"""
+
+from __future__ import annotations
+
+from ..algorithm import Algorithm
+
+__all__ = ["ALGORITHMS", "SAC", "SAC_LAG", "SAC_PID", "TD3", "TD3_LAG", "TD3_PID", "DDPG", "DDPG_LAG",
+           "is_off_policy"]
+
+
+def is_off_policy(algorithm: Algorithm) -> bool:
+    """Whether `algorithm` runs in the off-policy loop."""
+    return "off_policy" in algorithm.tags
+
+
+def _normalization(cfg, multiplier: str) -> str:
+    from .ppo import penalty_normalization
+
+    return penalty_normalization(cfg, multiplier)
+
+
+def _make_loss(kind: str, multiplier: str):
+    def make_loss(cfg, nets, num_costs: int):
+        from ...objectives.off_policy import DDPGLagLoss, SACLagLoss, TD3LagLoss
+
+        common = dict(num_constraints=num_costs, penalty_normalization=_normalization(cfg, multiplier))
+        spec = nets.action_spec
+        if kind == "sac":
+            return SACLagLoss(nets.actor, nets.qvalue, nets.cost_qvalue, alpha_init=cfg.sac_alpha,
+                              fixed_alpha=not cfg.auto_alpha, action_spec=spec, loss_function="l2", **common)
+        if kind == "td3":
+            return TD3LagLoss(nets.actor, nets.qvalue, nets.cost_qvalue, action_spec=spec,
+                              policy_noise=cfg.policy_noise, noise_clip=cfg.noise_clip, loss_function="l2",
+                              **common)
+        return DDPGLagLoss(nets.actor, nets.qvalue, nets.cost_qvalue, delay_actor=True, loss_function="l2",
+                           **common)
+
+    return make_loss
+
+
+def _make_updater(cfg, nets, loss, optimizer):
+    from ..off_policy import OffPolicyUpdater
+
+    return OffPolicyUpdater(loss, optimizer, nets, update_iters=cfg.update_iters, policy_delay=cfg.policy_delay,
+                            polyak=cfg.polyak, max_grad_norm=cfg.max_grad_norm)
+
+
+def _algo(name: str, kind: str, multiplier: str, description: str) -> Algorithm:
+    tags = ("off_policy", "stochastic") if kind == "sac" else ("off_policy",)
+    return Algorithm(name, description, _make_loss(kind, multiplier), _make_updater, multiplier=multiplier, tags=tags)
+
+
+SAC = _algo("sac", "sac", "none", "SAC, unconstrained (the cost critic still learns; Haarnoja et al. 2018)")
+SAC_LAG = _algo("sac_lag", "sac", "lagrange", "SAC-Lagrangian: SAC with a cost critic and a gradient multiplier")
+SAC_PID = _algo("sac_pid", "sac", "pid", "SAC with the PID Lagrangian (Stooke et al. 2020)")
+TD3 = _algo("td3", "td3", "none", "TD3, unconstrained (Fujimoto et al. 2018)")
+TD3_LAG = _algo("td3_lag", "td3", "lagrange", "TD3-Lagrangian: TD3 with a cost critic and a gradient multiplier")
+TD3_PID = _algo("td3_pid", "td3", "pid", "TD3 with the PID Lagrangian")
+DDPG = _algo("ddpg", "ddpg", "none", "DDPG, unconstrained (Lillicrap et al. 2016)")
+DDPG_LAG = _algo("ddpg_lag", "ddpg", "lagrange", "DDPG-Lagrangian: DDPG with a cost critic and a gradient multiplier")
+
+ALGORITHMS = (SAC, SAC_LAG, SAC_PID, TD3, TD3_LAG, TD3_PID, DDPG, DDPG_LAG)

@@ -1,0 +1,427 @@
+"""The off-policy loop, read top to bottom in `OffPolicyRun.train`:
+
+    per epoch: Collector (new episodes, `update_every` steps per batch) -> replay buffer
+      -> `update_iters` gradient steps per batch (after `start_learning_steps`), target updates
+      -> episode statistics -> ConstraintFeedback (J_C, d, J_C - d, lam; the multiplier steps
+      once per epoch, after `lambda_warmup_epochs`) -> logs -> checkpoint
+
+It shares the on-policy recipes' config (`TrainConfig`), controllers, episode window,
+`ConstraintFeedback`, checkpoints (`weights_only=True`) and run directory layout. The
+multiplier the loss holds during an epoch is the one computed at the end of the previous
+epoch (OmniSafe steps it at every update cycle instead; see the `omnisafe_offpolicy` preset).
+
+**Resume.** Every epoch starts new episodes from seeds of the run's seed and the epoch (as
+the on-policy loop; with `steps_per_epoch` a multiple of the episode length, as OmniSafe's
+2,000 = 2 x 1,000, this cuts no episode). With `save_buffer=True` the checkpoint holds the
+replay buffer and a resumed run is bit-identical to the uninterrupted one; without it the
+resumed run starts from an empty buffer (and, past `start_learning_steps`, updates once the
+buffer holds a minibatch): resume is then approximate.
+
+>>> import tempfile
+>>> from torchrl_safe.recipes import TrainConfig
+>>> from torchrl_safe.recipes.off_policy import OffPolicyRun
+>>> cfg = TrainConfig(algo="sac_lag", env="SafetySwimmerVelocity-v1", total_steps=200, steps_per_epoch=100,
+...                   update_every=20, update_iters=2, minibatch_size=32, start_learning_steps=40,
+...                   hidden_sizes=(16,), max_episode_steps=50, normalize_obs=False)
+>>> history = OffPolicyRun(cfg, tempfile.mkdtemp(), progress=False).train()
+>>> len(history), history[-1]["env_steps"], history[-1]["gradient_steps"]
+(2, 200, 16)
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import SoftUpdate
+from torchrl.record.loggers import get_logger
+
+from ..envs.cost_spec import COST_KEY
+from ..lagrange import EpisodeCostWindow
+from .algorithms.off_policy import is_off_policy
+from .build import _check_machine, episode_seed, make_controller, make_training_env
+from .checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from .config import TrainConfig
+from .feedback import ConstraintFeedback
+from .loop import CHECKPOINT, LOG_NAME, NonFiniteError, _claim_run_dir, _truncate_csv_logs, episode_statistics
+from .off_policy_models import OffPolicyNetworks, make_off_policy_networks
+from .registry import get_algorithm
+
+__all__ = ["OffPolicyRun", "OffPolicyUpdater", "OffPolicyParts", "build_off_policy_run", "off_policy_epoch_line"]
+
+_STORED_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", COST_KEY),
+                ("next", "done"), ("next", "terminated"))
+
+
+def _reward_critic_params(loss):
+    """The reward critics' parameters (`qvalue_network_params` of SAC/TD3, `value_network_params` of DDPG)."""
+    params = getattr(loss, "qvalue_network_params", None)
+    return loss.value_network_params if params is None else params
+
+
+class OffPolicyUpdater:
+    """`update(batch) -> metrics`: `update_iters` gradient steps on replay samples, target updates.
+
+    Every gradient step takes the critics' losses; every `policy_delay`-th also the actor's
+    (and SAC's entropy weight) and then a soft update of the target nets (`polyak`). One
+    Adam over all parameter groups; gradients clipped per network to `max_grad_norm`.
+    The critics and the actor are stepped together on one sample (OmniSafe steps the critics
+    first and computes the actor loss with the updated critics).
+    """
+
+    def __init__(self, loss, optimizer, nets: OffPolicyNetworks, update_iters: int, policy_delay: int, polyak: float,
+                 max_grad_norm: float):
+        self.loss, self.optimizer, self.nets = loss, optimizer, nets
+        self.update_iters, self.policy_delay, self.max_grad_norm = update_iters, policy_delay, max_grad_norm
+        self.target_updater = SoftUpdate(loss, tau=polyak)
+        self.gradient_steps = 0
+        groups = {"actor": loss.actor_network_params, "cost_qvalue": loss.cost_qvalue_network_params}
+        groups["qvalue"] = _reward_critic_params(loss)
+        self._clip_groups = [list(p.values(True, True)) for p in groups.values()]
+
+    def step(self, sample: TensorDictBase) -> dict[str, float]:
+        out = self.loss(sample)
+        actor_step = (self.gradient_steps + 1) % self.policy_delay == 0
+        total = sum(v for k, v in out.items() if k.startswith("loss_") and (actor_step or k not in
+                                                                           ("loss_actor", "loss_alpha")))
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        for params in self._clip_groups:
+            torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+        self.optimizer.step()
+        self.gradient_steps += 1
+        if actor_step:
+            self.target_updater.step()
+        return {k: float(v.detach().sum()) for k, v in out.items() if v.numel() <= 8}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"gradient_steps": self.gradient_steps}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.gradient_steps = int(state["gradient_steps"])
+
+
+class _Explore(TensorDictModuleBase):
+    """The behaviour policy: uniform random actions while `random`, else the actor (SAC: a sample;
+    TD3/DDPG: the deterministic action plus Gaussian `noise`, clamped to the bounds)."""
+
+    def __init__(self, actor, spec, stochastic: bool, noise: float):
+        super().__init__()
+        self.actor, self.stochastic, self.noise = actor, stochastic, noise
+        self.low, self.high = spec.space.low, spec.space.high
+        self.in_keys, self.out_keys = ["observation"], ["action"]
+        self.random = True
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        obs = td.get("observation")
+        if self.random:
+            u = torch.rand(*obs.shape[:-1], self.low.shape[-1], device=obs.device)
+            td.set("action", self.low + u * (self.high - self.low))
+            return td
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            action = self.actor(td.select("observation")).get("action")
+        if not self.stochastic and self.noise > 0:
+            action = (action + self.noise * torch.randn_like(action)).clamp(self.low, self.high)
+        td.set("action", action)
+        return td
+
+
+@dataclass
+class OffPolicyParts:
+    """Everything an off-policy run is made of, built once from its config by `build_off_policy_run`."""
+
+    cfg: TrainConfig
+    env: Any
+    episode_length: int
+    nets: OffPolicyNetworks
+    loss: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    updater: OffPolicyUpdater
+    controller: Any
+    window: EpisodeCostWindow
+    cost_limit: torch.Tensor
+    buffer: ReplayBuffer
+    policy: _Explore
+    label: str = ""
+    schedule: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def num_costs(self) -> int:
+        return int(self.cost_limit.numel())
+
+
+def build_off_policy_run(cfg: TrainConfig) -> OffPolicyParts:
+    """Build the env, networks, loss, optimiser, updater, controller, window and replay buffer from `cfg`."""
+    algorithm = get_algorithm(cfg.algo)
+    if not is_off_policy(algorithm):
+        raise ValueError(f"algo {cfg.algo!r} is on-policy: train it with OnPolicyRun.")
+    if cfg.eval_episodes:
+        raise ValueError("eval_episodes: the off-policy loop has no final evaluation yet; set eval_episodes=0.")
+    if cfg.replay_size < cfg.minibatch_size:
+        raise ValueError(f"replay_size ({cfg.replay_size}) is below minibatch_size ({cfg.minibatch_size}).")
+    _check_machine(cfg)
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    random.seed(cfg.seed)
+    env = make_training_env(cfg, algorithm)
+    try:
+        num_costs = env.full_reward_spec[COST_KEY].shape[-1]
+        spec = env.action_spec
+        nets = make_off_policy_networks(env.observation_spec["observation"].shape[-1], spec.shape[-1], num_costs,
+                                        cfg.hidden_sizes, cfg.activation, stochastic="stochastic" in algorithm.tags,
+                                        action_low=spec.space.low.cpu(), action_high=spec.space.high.cpu())
+        loss = algorithm.make_loss(cfg, nets, num_costs)
+        loss.make_value_estimator(gamma=cfg.gamma)
+        if cfg.device != "cpu":
+            loss.to(cfg.device)
+        groups = [{"params": list(loss.actor_network_params.values(True, True)), "lr": cfg.actor_lr}]
+        critics = [*loss.cost_qvalue_network_params.values(True, True)]
+        critics += [*_reward_critic_params(loss).values(True, True)]
+        groups.append({"params": critics, "lr": cfg.critic_lr})
+        if getattr(loss, "log_alpha", None) is not None and loss.log_alpha.requires_grad:
+            groups.append({"params": [loss.log_alpha], "lr": cfg.actor_lr})
+        optimizer = torch.optim.Adam(groups)
+        updater = algorithm.make_updater(cfg, nets, loss, optimizer)
+    except Exception:
+        env.close()
+        raise
+    episode_length = env.base_env.max_episode_steps
+    buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.replay_size, device=cfg.device),
+                          batch_size=cfg.minibatch_size)
+    policy = _Explore(nets.actor, spec, nets.stochastic, cfg.exploration_noise)
+    return OffPolicyParts(
+        cfg=cfg, env=env, episode_length=episode_length, nets=nets, loss=loss, optimizer=optimizer, updater=updater,
+        controller=make_controller(cfg, algorithm.multiplier, num_costs),
+        window=EpisodeCostWindow(cfg.episode_window, episode_length=episode_length),
+        cost_limit=torch.full((num_costs,), cfg.cost_limit), buffer=buffer, policy=policy,
+        label=f"{cfg.algo} {cfg.env}",
+    )
+
+
+def off_policy_epoch_line(metrics: dict[str, Any], num_epochs: int) -> str:
+    """One line per epoch: reward, cost (or "no episode finished"), multiplier, gradient steps, speed."""
+    if "episode_reward" in metrics:
+        episodes = f"reward {metrics['episode_reward']:.2f} cost {metrics['episode_cost']:.2f}"
+    else:
+        episodes = "no episode finished"
+    return (f"epoch {metrics['epoch']}/{num_epochs} steps {metrics['env_steps']} {episodes} "
+            f"lam {metrics['lagrange_multiplier']:.4f} grad steps {metrics['gradient_steps']} "
+            f"steps/s {metrics['env_steps_per_s']:.0f}")
+
+
+class OffPolicyRun:
+    """One off-policy training run (see the module docstring); the interface of `OnPolicyRun`.
+
+    Args:
+        cfg: the run's hyperparameters (`cfg.algo` an off-policy algorithm).
+        run_dir: where `config.json`, the logs, `checkpoints/last.pt` go.
+        progress: print one line per epoch.
+        overwrite: start afresh in a `run_dir` that holds a run.
+    """
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, progress: bool = True, overwrite: bool = False,
+                 _state: dict[str, Any] | None = None):
+        self.run_dir = Path(run_dir)
+        if _state is None:
+            _claim_run_dir(self.run_dir, overwrite)
+        self.parts = build_off_policy_run(cfg)
+        self.cfg = cfg
+        self.progress = progress
+        self.epoch = 0
+        self.env_steps = 0
+        self.history: list[dict[str, float]] = []
+        self._rng_to_restore = None
+        if _state is not None:
+            self._load_state_dict(_state)
+            _truncate_csv_logs(self.run_dir / LOG_NAME / "scalars", self.env_steps)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        cfg.save(self.run_dir / "config.json")
+        self.logger = get_logger(cfg.logger, logger_name=str(self.run_dir), experiment_name=LOG_NAME)
+
+    @classmethod
+    def resume(cls, run_dir: str | Path, total_steps: int | None = None, progress: bool = True,
+               expect: dict[str, Any] | None = None) -> "OffPolicyRun":
+        """Continue the run in `run_dir` from `checkpoints/last.pt` (exactly with `save_buffer`)."""
+        run_dir = Path(run_dir)
+        state = load_checkpoint(run_dir / CHECKPOINT)
+        try:
+            cfg = TrainConfig.from_dict(state["config"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise CheckpointError(f"{run_dir / CHECKPOINT} holds no valid config ({err}).") from None
+        conflicts = {k: (v, getattr(cfg, k)) for k, v in (expect or {}).items()
+                     if k != "total_steps" and getattr(cfg, k) != v}
+        if conflicts:
+            said = ", ".join(f"{k}={v!r} (the run has {have!r})" for k, (v, have) in conflicts.items())
+            raise ValueError(f"--resume continues the run as configured; these differ from it: {said}.")
+        if total_steps is not None and total_steps != cfg.total_steps:
+            if total_steps < state["env_steps"]:
+                raise ValueError(f"total_steps ({total_steps}) is below the steps the run has done "
+                                 f"({state['env_steps']}).")
+            cfg = TrainConfig.from_dict({**cfg.to_dict(), "total_steps": total_steps})
+        return cls(cfg, run_dir, progress=progress, _state=state)
+
+    @property
+    def num_epochs(self) -> int:
+        return self.cfg.num_epochs
+
+    # -- state ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """The training state as plain tensors and values; the replay buffer with `save_buffer`."""
+        p = self.parts
+        buffer = None
+        if self.cfg.save_buffer:
+            n = len(p.buffer)
+            data = p.buffer.storage[:n] if n else None
+            buffer = {"data": data.to_dict() if data is not None else None, "cursor": int(p.buffer.write_count)}
+        return {
+            "config": self.cfg.to_dict(), "epoch": self.epoch, "env_steps": self.env_steps,
+            "loss": p.loss.state_dict(), "optimizer": p.optimizer.state_dict(),
+            "controller": p.controller.state_dict() if p.controller is not None else None,
+            "window": p.window.state_dict(), "env_transform": p.env.transform.state_dict(),
+            "updater": p.updater.state_dict(), "buffer": buffer, "history": self.history, "rng": rng_state(),
+        }
+
+    def _load_state_dict(self, state: dict[str, Any]) -> None:
+        from tensordict import TensorDict
+
+        p = self.parts
+        try:
+            p.loss.load_state_dict(state["loss"])
+            p.optimizer.load_state_dict(state["optimizer"])
+            if p.controller is not None:
+                p.controller.load_state_dict(state["controller"])
+            p.window.load_state_dict(state["window"])
+            p.env.transform.load_state_dict(state["env_transform"])
+            p.updater.load_state_dict(state["updater"])
+            buffer = state.get("buffer")
+            if buffer is not None and buffer["data"] is not None:
+                data = TensorDict(buffer["data"]).auto_batch_size_(1)
+                p.buffer.extend(data)
+                p.buffer.write_count = buffer["cursor"]
+            self.epoch, self.env_steps = int(state["epoch"]), int(state["env_steps"])
+            self.history = list(state["history"])
+            self._rng_to_restore = state["rng"]
+        except (KeyError, RuntimeError, TypeError, ValueError) as err:
+            raise CheckpointError(f"the checkpoint does not fit a {p.label} run "
+                                  f"({type(err).__name__}: {str(err).splitlines()[0][:200]}).") from None
+
+    def save(self) -> Path:
+        path = self.run_dir / CHECKPOINT
+        save_checkpoint(path, self.state_dict())
+        return path
+
+    # -- the loop ------------------------------------------------------------------------
+    def train(self) -> list[dict[str, float]]:
+        """Run the remaining epochs; returns the per-epoch metrics of the whole run."""
+        p, cfg = self.parts, self.cfg
+        num_envs = max(1, p.env.batch_size.numel())
+        while self.epoch < self.num_epochs:
+            metrics = self._epoch(num_envs)
+            self._log(metrics)
+            if self.progress:
+                print(off_policy_epoch_line(metrics, self.num_epochs))
+            if self.epoch % cfg.checkpoint_every == 0 or self.epoch == self.num_epochs:
+                self.save()
+        return self.history
+
+    def _collector(self, num_envs: int) -> Collector:
+        p, cfg = self.parts, self.cfg
+        env_state = {k: v.clone() for k, v in p.env.transform.state_dict().items()}
+        rng = self._rng_to_restore if self._rng_to_restore is not None else rng_state()
+        self._rng_to_restore = None
+        collector = Collector(p.env, p.policy, frames_per_batch=cfg.update_every, total_frames=cfg.steps_per_epoch,
+                              auto_register_policy_transforms=False, device=p.env.device, trust_policy=True,
+                              track_traj_ids=False)
+        p.env.transform.load_state_dict(env_state)
+        set_rng_state(rng)
+        p.env.set_seed(episode_seed(cfg.seed, self.epoch, num_envs))
+        collector.reset()
+        return collector
+
+    def _epoch(self, num_envs: int) -> dict[str, float]:
+        p, cfg = self.parts, self.cfg
+        epoch = self.epoch + 1
+        t0 = time.perf_counter()
+        p.policy.random = self.env_steps < cfg.start_learning_steps
+        collector = self._collector(num_envs)
+        finished, costs, sums, update_metrics, updates = [], [], {}, {}, 0
+        try:
+            for batch in collector:
+                batch = batch.reshape(-1)
+                self._check_finite(batch, epoch)
+                episode_cost = p.window.update(batch)
+                stats = episode_statistics(batch)
+                finished.append(stats)
+                costs.append(batch.get(("next", COST_KEY)))
+                p.buffer.extend(batch.select(*_STORED_KEYS).clone())
+                self.env_steps += batch.numel()
+                p.policy.random = self.env_steps < cfg.start_learning_steps
+                if self.env_steps > cfg.start_learning_steps and len(p.buffer) >= cfg.minibatch_size:
+                    for _ in range(cfg.update_iters):
+                        update_metrics = p.updater.step(p.buffer.sample())
+                        updates += 1
+                        for k, v in update_metrics.items():
+                            sums[k] = sums.get(k, 0.0) + v
+        finally:
+            collector.shutdown()
+        self._check_finite_update(sums, epoch)
+        # the multiplier, once per epoch, from the recent finished episodes
+        if p.controller is not None and epoch > cfg.lambda_warmup_epochs:
+            multiplier = p.controller.update(episode_cost)
+        else:
+            multiplier = p.loss.lagrange_multiplier.detach().cpu()
+        feedback = ConstraintFeedback.of(episode_cost, p.cost_limit, multiplier, episodes=len(p.window))
+        p.loss.set_multiplier(feedback.multiplier)
+        self.epoch = epoch
+        rewards = torch.cat([s["reward"] for s in finished])
+        ep_costs = torch.cat([s["cost"] for s in finished])
+        lengths = torch.cat([s["length"] for s in finished])
+        metrics = {k: v / updates for k, v in sums.items()} if updates else {}
+        metrics.update(feedback.metrics())
+        metrics.update(epoch=self.epoch, env_steps=self.env_steps, gradient_steps=p.updater.gradient_steps,
+                       episodes=int(ep_costs.shape[0]), cost_rate=float(torch.cat(costs).mean()),
+                       env_steps_per_s=cfg.steps_per_epoch / (time.perf_counter() - t0), updates=updates)
+        if ep_costs.shape[0]:
+            metrics.update(episode_reward=float(rewards.mean()), episode_cost=float(ep_costs.sum(-1).mean()),
+                           episode_length=float(lengths.mean()))
+        return metrics
+
+    def _stop(self, what: str, epoch: int) -> None:
+        last = self.run_dir / CHECKPOINT
+        kept = f"the last good checkpoint is {last} (epoch {self.epoch})" if last.is_file() else \
+            "no checkpoint was written before it"
+        raise NonFiniteError(f"epoch {epoch}: {what}; training stopped, {kept}.")
+
+    def _check_finite(self, batch: TensorDictBase, epoch: int) -> None:
+        for key in ("observation", ("next", "observation"), ("next", "reward"), ("next", COST_KEY)):
+            if not bool(torch.isfinite(batch.get(key)).all()):
+                self._stop(f"non-finite {key if isinstance(key, str) else '/'.join(key)} in the collected steps",
+                           epoch)
+
+    def _check_finite_update(self, metrics: dict[str, float], epoch: int) -> None:
+        for name, value in metrics.items():
+            if name.startswith("loss_") and not math.isfinite(value):
+                self._stop(f"non-finite {name} ({value}) in the update", epoch)
+        for name, param in self.parts.loss.named_parameters():
+            if not bool(torch.isfinite(param).all()):
+                self._stop(f"non-finite parameter {name} after the update", epoch)
+
+    def _log(self, metrics: dict[str, float]) -> None:
+        self.history.append(dict(metrics))
+        for name, value in metrics.items():
+            if isinstance(value, (int, float)) and math.isfinite(value):
+                self.logger.log_scalar(name, float(value), step=self.env_steps)
+        sys.stdout.flush()
