@@ -54,13 +54,15 @@ _FLAGS = {
 def _configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="run directory (logs, config, checkpoints)")
     p.add_argument("--preset", choices=sorted(PRESETS), default=None,
-                   help="starting hyperparameters (omnisafe when not given)")
+                   help="starting hyperparameters (omnisafe when not given; omnisafe_offpolicy for off-policy --algo)")
     for flag, (field, typ, help_) in _FLAGS.items():
         p.add_argument(flag, type=typ, default=None,
                        help=f"{help_} (omnisafe preset: {getattr(_DEFAULTS, field)})")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any TrainConfig field, e.g. --set pid_kp=0.2 (fields: "
                         + ", ".join(f.name for f in dataclasses.fields(TrainConfig)) + ")")
+    p.add_argument("--save-buffer", action="store_true", default=None,
+                   help="off-policy: checkpoints hold the replay buffer, so --resume continues exactly")
     p.add_argument("--compile", action="store_true", default=None,
                    help="torch.compile the loss module's gradient step instead of taking the fused step")
     p.add_argument("--resume", action="store_true",
@@ -80,6 +82,8 @@ def _given(args: argparse.Namespace) -> dict:
             values[field] = value
     if getattr(args, "compile", None):
         values["compile"] = True
+    if getattr(args, "save_buffer", None):
+        values["save_buffer"] = True
     for item in args.set:
         key, sep, raw = item.partition("=")
         if not sep:
@@ -88,13 +92,30 @@ def _given(args: argparse.Namespace) -> dict:
     return values
 
 
+def _is_off_policy(algo: str) -> bool:
+    return algo in ALGORITHMS and "off_policy" in ALGORITHMS[algo].tags
+
+
 def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, list[str]]:
-    """The preset, then the flags, then `--set` overrides; returns the config and notes on what was adjusted."""
-    return config_from(args.preset or "omnisafe", _given(args))
+    """The preset (`omnisafe`, or `omnisafe_offpolicy` for an off-policy `--algo`), then the flags, then `--set`
+    overrides; returns the config and notes on what was adjusted."""
+    given = _given(args)
+    default = "omnisafe_offpolicy" if _is_off_policy(given.get("algo", _DEFAULTS.algo)) else "omnisafe"
+    return config_from(args.preset or default, given)
+
+
+def _run_class(algo: str):
+    """`OffPolicyRun` for an off-policy algorithm, else `OnPolicyRun`, with its epoch line."""
+    if _is_off_policy(algo):
+        from ..recipes.off_policy import OffPolicyRun, off_policy_epoch_line
+
+        return OffPolicyRun, off_policy_epoch_line
+    from ..recipes.loop import OnPolicyRun, epoch_line
+
+    return OnPolicyRun, epoch_line
 
 
 def _run_train(args) -> int:
-    from ..recipes.loop import OnPolicyRun, epoch_line
 
     if args.resume and args.overwrite:
         raise ValueError("--resume and --overwrite exclude each other.")
@@ -102,13 +123,17 @@ def _run_train(args) -> int:
         if args.preset is not None:
             raise ValueError("--resume continues the run as configured: --preset cannot change it.")
         given = _given(args)
-        run = OnPolicyRun.resume(args.out, total_steps=given.pop("total_steps", None), progress=not args.no_progress,
+        described = args.out / "config.json"
+        algo = TrainConfig.load(described).algo if described.is_file() else _DEFAULTS.algo
+        run_class, epoch_line = _run_class(algo)
+        run = run_class.resume(args.out, total_steps=given.pop("total_steps", None), progress=not args.no_progress,
                                  expect=given)
     else:
         cfg, notes = config_from_args(args)
         for note in notes:
             print(f"note: {note}")
-        run = OnPolicyRun(cfg, args.out, progress=not args.no_progress, overwrite=args.overwrite)
+        run_class, epoch_line = _run_class(cfg.algo)
+        run = run_class(cfg, args.out, progress=not args.no_progress, overwrite=args.overwrite)
     start = run.epoch
     history = run.train()
     if args.no_progress:  # with the bar, the loop printed these as it went

@@ -140,6 +140,8 @@ def _check_machine(cfg: TrainConfig) -> None:
 def build_run(cfg: TrainConfig) -> RunParts:
     """Build every part of a run from `cfg` (see the module docstring); seeds torch, numpy and Python."""
     algorithm = get_algorithm(cfg.algo)
+    if "off_policy" in algorithm.tags:
+        raise ValueError(f"algo {cfg.algo!r} is off-policy: train it with torchrl_safe.recipes.off_policy.OffPolicyRun.")
     _check_machine(cfg)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)

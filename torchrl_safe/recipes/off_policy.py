@@ -182,7 +182,8 @@ def build_off_policy_run(cfg: TrainConfig) -> OffPolicyParts:
         spec = env.action_spec
         nets = make_off_policy_networks(env.observation_spec["observation"].shape[-1], spec.shape[-1], num_costs,
                                         cfg.hidden_sizes, cfg.activation, stochastic="stochastic" in algorithm.tags,
-                                        action_low=spec.space.low.cpu(), action_high=spec.space.high.cpu())
+                                        action_low=spec.space.low.reshape(-1, spec.shape[-1])[0].cpu(),
+                                        action_high=spec.space.high.reshape(-1, spec.shape[-1])[0].cpu())
         loss = algorithm.make_loss(cfg, nets, num_costs)
         loss.make_value_estimator(gamma=cfg.gamma)
         if cfg.device != "cpu":
@@ -202,9 +203,12 @@ def build_off_policy_run(cfg: TrainConfig) -> OffPolicyParts:
     buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.replay_size, device=cfg.device),
                           batch_size=cfg.minibatch_size)
     policy = _Explore(nets.actor, spec, nets.stochastic, cfg.exploration_noise)
+    controller = make_controller(cfg, algorithm.multiplier, num_costs)
+    if controller is not None:
+        loss.set_multiplier(controller.lagrange_multiplier)
     return OffPolicyParts(
         cfg=cfg, env=env, episode_length=episode_length, nets=nets, loss=loss, optimizer=optimizer, updater=updater,
-        controller=make_controller(cfg, algorithm.multiplier, num_costs),
+        controller=controller,
         window=EpisodeCostWindow(cfg.episode_window, episode_length=episode_length),
         cost_limit=torch.full((num_costs,), cfg.cost_limit), buffer=buffer, policy=policy,
         label=f"{cfg.algo} {cfg.env}",
@@ -285,7 +289,9 @@ class OffPolicyRun:
         if self.cfg.save_buffer:
             n = len(p.buffer)
             data = p.buffer.storage[:n] if n else None
-            buffer = {"data": data.to_dict() if data is not None else None, "cursor": int(p.buffer.write_count)}
+            writer = p.buffer._writer.state_dict()
+            buffer = {"data": data.to_dict() if data is not None else None,
+                      "writer": {"_cursor": int(writer["_cursor"]), "_write_count": int(writer["_write_count"])}}
         return {
             "config": self.cfg.to_dict(), "epoch": self.epoch, "env_steps": self.env_steps,
             "loss": p.loss.state_dict(), "optimizer": p.optimizer.state_dict(),
@@ -310,7 +316,7 @@ class OffPolicyRun:
             if buffer is not None and buffer["data"] is not None:
                 data = TensorDict(buffer["data"]).auto_batch_size_(1)
                 p.buffer.extend(data)
-                p.buffer.write_count = buffer["cursor"]
+                p.buffer._writer.load_state_dict(buffer["writer"])
             self.epoch, self.env_steps = int(state["epoch"]), int(state["env_steps"])
             self.history = list(state["history"])
             self._rng_to_restore = state["rng"]

@@ -1,0 +1,87 @@
+"""The off-policy recipe: exact resume with the replay buffer, config checks, CLI dispatch."""
+
+import pytest
+import torch
+
+from toy_tasks import register_toy_task
+from torchrl_safe.cli import main
+from torchrl_safe.recipes import TrainConfig
+from torchrl_safe.recipes.build import build_run
+from torchrl_safe.recipes.checkpoint import load_checkpoint
+from torchrl_safe.recipes.config import config_from
+from torchrl_safe.recipes.off_policy import OffPolicyRun
+
+
+def _cfg(algo="sac_lag", **kw):
+    base = dict(algo=algo, env=register_toy_task(), total_steps=240, steps_per_epoch=80, num_envs=2, update_every=8,
+                update_iters=2, minibatch_size=16, start_learning_steps=40, hidden_sizes=(8,), normalize_obs=False,
+                cost_limit=0.0, lambda_warmup_epochs=0, lambda_lr=0.1, checkpoint_every=1, save_buffer=True,
+                replay_size=1_000)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _params(run):
+    return {k: v.detach().clone() for k, v in run.parts.loss.state_dict().items()}
+
+
+@pytest.mark.parametrize("algo", ["sac_lag", "td3_lag", "ddpg_lag"])
+def test_resume_with_the_buffer_is_exact(algo, tmp_path):
+    full = OffPolicyRun(_cfg(algo), tmp_path / "full", progress=False)
+    full.train()
+    part = OffPolicyRun(_cfg(algo, total_steps=160), tmp_path / "part", progress=False)
+    part.train()
+    resumed = OffPolicyRun.resume(tmp_path / "part", total_steps=240, progress=False)
+    assert len(resumed.parts.buffer) == 160
+    resumed.train()
+    a, b = _params(full), _params(resumed)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert [m["episode_cost"] for m in full.history] == [m["episode_cost"] for m in resumed.history]
+    assert full.history[-1]["lagrange_multiplier"] == resumed.history[-1]["lagrange_multiplier"] > 0
+
+
+def test_without_the_buffer_resume_starts_empty(tmp_path):
+    run = OffPolicyRun(_cfg(save_buffer=False, total_steps=80), tmp_path / "r", progress=False)
+    run.train()
+    assert load_checkpoint(tmp_path / "r" / "checkpoints" / "last.pt")["buffer"] is None
+    resumed = OffPolicyRun.resume(tmp_path / "r", total_steps=160, progress=False)
+    assert len(resumed.parts.buffer) == 0
+    assert resumed.train()[-1]["env_steps"] == 160
+
+
+def test_config_checks_name_the_field():
+    with pytest.raises(ValueError, match="update_every"):
+        _cfg(update_every=7)
+    with pytest.raises(ValueError, match="polyak"):
+        _cfg(polyak=0.0)
+    with pytest.raises(ValueError, match="replay_size"):
+        OffPolicyRun(_cfg(replay_size=8), "/tmp/never_created_off_policy", progress=False)
+    with pytest.raises(ValueError, match="off-policy"):
+        build_run(_cfg())
+    with pytest.raises(ValueError, match="on-policy"):
+        OffPolicyRun(_cfg(algo="ppo_lag"), "/tmp/never_created_off_policy", progress=False)
+
+
+def test_the_omnisafe_offpolicy_preset():
+    cfg, _ = config_from("omnisafe_offpolicy", {"algo": "sac_lag"})
+    assert (cfg.steps_per_epoch, cfg.minibatch_size, cfg.update_iters, cfg.polyak, cfg.hidden_sizes) == (
+        2000, 256, 1, 0.005, (256, 256))
+    assert (cfg.start_learning_steps, cfg.lambda_warmup_epochs, cfg.sac_alpha, cfg.normalize_obs) == (
+        10_000, 100, 0.2, False)
+
+
+def test_cli_dispatches_off_policy_algorithms(tmp_path, capsys):
+    env = register_toy_task()
+    code = main(["train", "--algo", "td3_lag", "--env", env, "--total-steps", "80", "--steps-per-epoch", "80",
+                 "--minibatch-size", "16", "--set", "start_learning_steps=40", "--set", "update_every=8",
+                 "--set", "hidden_sizes=8", "--save-buffer", "--out", str(tmp_path / "run"), "--no-progress",
+                 "--no-plot"])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "epoch 1/1" in out and "grad steps" in out
+    state = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
+    assert state["config"]["algo"] == "td3_lag" and state["config"]["save_buffer"] is True
+    assert state["config"]["replay_size"] == 1_000_000  # the omnisafe_offpolicy preset is the default
+    assert state["buffer"]["writer"]["_write_count"] == 80
