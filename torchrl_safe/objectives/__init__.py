@@ -7,6 +7,7 @@
 
 - :class:`SACLagLoss` / :class:`TD3LagLoss` / :class:`DDPGLagLoss`: the off-policy Lagrangian losses
   (a cost Q-critic with target nets; off_policy).
+- :class:`CVPOLoss`: Constrained Variational Policy Optimization (E-step dual, M-step with KL duals; cvpo).
 
 - :class:`NaturalGradientStep`, :func:`conjugate_gradient`: the TRPO step (trust_region).
 - :class:`CPOStep`, :func:`cpo_direction`: Constrained Policy Optimization (cpo).
@@ -20,9 +21,11 @@ from .ppo_lag import ClipPPOLagLoss
 from .trust_region import NaturalGradientStep, conjugate_gradient, independent_normal
 from .penalty import CELUPenaltyLoss, P3OLoss
 from .off_policy import DDPGLagLoss, SACLagLoss, TD3LagLoss
+from .cvpo import CVPOLoss
 
 __all__ = ["ClipPPOLagLoss", "CostValueEstimator", "make_cost_value_estimator"]
 __all__ += ["NaturalGradientStep", "conjugate_gradient", "independent_normal"]
 __all__ += ["CPO_CASES", "CPOSolution", "CPOStep", "cpo_direction"]
 __all__ += ["CELUPenaltyLoss", "P3OLoss"]
 __all__ += ["SACLagLoss", "TD3LagLoss", "DDPGLagLoss"]
+__all__ += ["CVPOLoss"]

@@ -23,7 +23,7 @@ import torch
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Bounded
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 
 __all__ = ["OffPolicyNetworks", "make_off_policy_networks"]
 
@@ -38,6 +38,19 @@ class _ScaledTanh(nn.Module):
 
     def forward(self, x):
         return self.low + (torch.tanh(x) + 1) * (self.high - self.low) / 2
+
+
+class _BoundedGaussianParams(nn.Module):
+    """`x -> (loc, scale)`: the mean `tanh`-scaled into the bounds, `scale = exp(clamp(log_std, -20, 2))`
+    (FSRL's / tianshou's `ActorProb` with a state-conditioned sigma)."""
+
+    def __init__(self, low: torch.Tensor, high: torch.Tensor):
+        super().__init__()
+        self.bound = _ScaledTanh(low, high)
+
+    def forward(self, x):
+        loc, log_std = x.chunk(2, -1)
+        return self.bound(loc), log_std.clamp(-20.0, 2.0).exp()
 
 
 @dataclass
@@ -57,14 +70,24 @@ class OffPolicyNetworks:
 
 def make_off_policy_networks(obs_dim: int, act_dim: int, num_costs: int, hidden_sizes: Sequence[int] = (256, 256),
                              activation: str = "relu", stochastic: bool = True, action_low=-1.0,
-                             action_high=1.0) -> OffPolicyNetworks:
-    """The three networks (see the module docstring); `action_low`/`action_high` are the bounds (floats or `[act_dim]`)."""
+                             action_high=1.0, squash: bool = True) -> OffPolicyNetworks:
+    """The three networks (see the module docstring); `action_low`/`action_high` are the bounds (floats or `[act_dim]`).
+
+    With `stochastic` and `squash=False` the actor is a plain Gaussian (`IndependentNormal`) whose mean is
+    `tanh`-scaled into the bounds (CVPO's M-step fits a Gaussian's mean and std; the env clips samples).
+    """
     if activation not in _ACTIVATIONS:
         raise ValueError(f"activation must be one of {sorted(_ACTIVATIONS)}, got {activation!r}.")
     act = _ACTIVATIONS[activation]
     low = torch.as_tensor(action_low, dtype=torch.float32).expand(act_dim).clone()
     high = torch.as_tensor(action_high, dtype=torch.float32).expand(act_dim).clone()
-    if stochastic:
+    if stochastic and not squash:
+        body = nn.Sequential(MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=list(hidden_sizes),
+                                 activation_class=act), _BoundedGaussianParams(low, high))
+        actor = ProbabilisticActor(TensorDictModule(body, in_keys=["observation"], out_keys=["loc", "scale"]),
+                                   in_keys=["loc", "scale"], distribution_class=IndependentNormal,
+                                   return_log_prob=False)
+    elif stochastic:
         body = nn.Sequential(MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=list(hidden_sizes),
                                  activation_class=act),
                              NormalParamExtractor(scale_mapping="biased_softplus_1.0"))
