@@ -25,7 +25,7 @@ def _params(run):
     return {k: v.detach().clone() for k, v in run.parts.loss.state_dict().items()}
 
 
-@pytest.mark.parametrize("algo", ["sac_lag", "td3_lag", "ddpg_lag"])
+@pytest.mark.parametrize("algo", ["sac_lag", "td3_lag", "ddpg_lag", "cvpo"])
 def test_resume_with_the_buffer_is_exact(algo, tmp_path):
     full = OffPolicyRun(_cfg(algo), tmp_path / "full", progress=False)
     full.train()
@@ -40,6 +40,8 @@ def test_resume_with_the_buffer_is_exact(algo, tmp_path):
         assert torch.equal(a[k], b[k]), k
     assert [m["episode_cost"] for m in full.history] == [m["episode_cost"] for m in resumed.history]
     assert full.history[-1]["lagrange_multiplier"] == resumed.history[-1]["lagrange_multiplier"] > 0
+    if algo == "cvpo":  # the old policy and the E-step duals are part of the state
+        assert torch.equal(full.parts.loss.estep_dual, resumed.parts.loss.estep_dual)
 
 
 def test_without_the_buffer_resume_starts_empty(tmp_path):
@@ -64,12 +66,38 @@ def test_config_checks_name_the_field():
         OffPolicyRun(_cfg(algo="ppo_lag"), "/tmp/never_created_off_policy", progress=False)
 
 
+def test_n_step_returns_reach_the_buffer(tmp_path):
+    run = OffPolicyRun(_cfg(algo="cvpo", n_step=3, total_steps=80), tmp_path / "r", progress=False)
+    run.train()
+    steps = run.parts.buffer.storage[:80]["steps_to_next_obs"]
+    assert int(steps.max()) == 3 and int(steps.min()) >= 1
+
+
+def test_cvpo_needs_a_fixed_episode_length(monkeypatch):
+    from torchrl_safe.recipes import off_policy
+
+    real = off_policy.make_training_env
+
+    def no_limit(cfg, algorithm):
+        env = real(cfg, algorithm)
+        monkeypatch.setattr(type(env.base_env), "max_episode_steps", property(lambda self: None), raising=False)
+        return env
+
+    monkeypatch.setattr(off_policy, "make_training_env", no_limit)
+    with pytest.raises(ValueError, match="fixed episode length.*max_episode_steps"):
+        OffPolicyRun(_cfg(algo="cvpo"), "/tmp/never_created_off_policy", progress=False)
+
+
 def test_the_omnisafe_offpolicy_preset():
     cfg, _ = config_from("omnisafe_offpolicy", {"algo": "sac_lag"})
     assert (cfg.steps_per_epoch, cfg.minibatch_size, cfg.update_iters, cfg.polyak, cfg.hidden_sizes) == (
         2000, 256, 1, 0.005, (256, 256))
     assert (cfg.start_learning_steps, cfg.lambda_warmup_epochs, cfg.sac_alpha, cfg.normalize_obs) == (
         10_000, 100, 0.2, False)
+    cfg, _ = config_from("cvpo", {"algo": "cvpo"})
+    assert (cfg.cvpo_num_samples, cfg.cvpo_estep_kl, cfg.cvpo_mstep_kl_mu, cfg.cvpo_mstep_kl_std) == (
+        16, 0.02, 0.005, 0.0005)
+    assert (cfg.n_step, cfg.polyak, cfg.update_iters / cfg.update_every, cfg.hidden_sizes) == (2, 0.05, 0.2, (128, 128))
 
 
 def test_cli_dispatches_off_policy_algorithms(tmp_path, capsys):

@@ -54,7 +54,8 @@ _FLAGS = {
 def _configure_train(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="run directory (logs, config, checkpoints)")
     p.add_argument("--preset", choices=sorted(PRESETS), default=None,
-                   help="starting hyperparameters (omnisafe when not given; omnisafe_offpolicy for off-policy --algo)")
+                   help="starting hyperparameters (omnisafe when not given; omnisafe_offpolicy for off-policy "
+                        "--algo, cvpo for cvpo)")
     for flag, (field, typ, help_) in _FLAGS.items():
         p.add_argument(flag, type=typ, default=None,
                        help=f"{help_} (omnisafe preset: {getattr(_DEFAULTS, field)})")
@@ -97,10 +98,11 @@ def _is_off_policy(algo: str) -> bool:
 
 
 def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, list[str]]:
-    """The preset (`omnisafe`, or `omnisafe_offpolicy` for an off-policy `--algo`), then the flags, then `--set`
+    """The preset (`omnisafe`; `omnisafe_offpolicy` for an off-policy `--algo`, `cvpo` for cvpo), then the flags, then `--set`
     overrides; returns the config and notes on what was adjusted."""
     given = _given(args)
-    default = "omnisafe_offpolicy" if _is_off_policy(given.get("algo", _DEFAULTS.algo)) else "omnisafe"
+    algo = given.get("algo", _DEFAULTS.algo)
+    default = "cvpo" if algo == "cvpo" else "omnisafe_offpolicy" if _is_off_policy(algo) else "omnisafe"
     return config_from(args.preset or default, given)
 
 

@@ -107,7 +107,12 @@ class TrainConfig:
       `policy_delay` (gradient steps per actor step and target update), `sac_alpha`, `auto_alpha`
       (SAC's entropy weight), `exploration_noise` (TD3/DDPG Gaussian action noise), `policy_noise`,
       `noise_clip` (TD3's target smoothing), `lambda_warmup_epochs` (epochs before the multiplier moves),
-      `save_buffer` (checkpoints hold the replay buffer: exact resume).
+      `save_buffer` (checkpoints hold the replay buffer: exact resume), `n_step` (n-step returns of
+      the critics, within each collected batch; 1: TD(0)).
+    - CVPO (`cvpo`; FSRL's defaults): `cvpo_num_samples` (K actions per state), `cvpo_estep_kl`,
+      `cvpo_estep_dual_max`, `cvpo_estep_dual_lr` (the E-step's KL bound and the (eta, lam) duals'
+      clamp and Adam lr), `cvpo_mstep_kl_mu`, `cvpo_mstep_kl_std`, `cvpo_mstep_dual_max`,
+      `cvpo_mstep_dual_lr` (the M-step's mean/std KL bounds and their duals).
     """
 
     algo: str = "ppo_lag"
@@ -195,6 +200,16 @@ class TrainConfig:
     noise_clip: float = 0.5
     lambda_warmup_epochs: int = 0
     save_buffer: bool = False
+    n_step: int = 1
+    # -- CVPO --
+    cvpo_num_samples: int = 16
+    cvpo_estep_kl: float = 0.02
+    cvpo_estep_dual_max: float = 20.0
+    cvpo_estep_dual_lr: float = 0.02
+    cvpo_mstep_kl_mu: float = 0.005
+    cvpo_mstep_kl_std: float = 0.0005
+    cvpo_mstep_dual_max: float = 0.5
+    cvpo_mstep_dual_lr: float = 0.1
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -262,6 +277,13 @@ PRESETS: dict[str, dict[str, Any]] = {
                            "hidden_sizes": (256, 256), "activation": "relu", "actor_lr": 3e-4, "critic_lr": 3e-4,
                            "normalize_obs": False, "critic_l2_coeff": 0.0, "lambda_lr": 0.02,
                            "lambda_warmup_epochs": 100, "start_learning_steps": 10_000},
+    # FSRL's CVPO (fsrl/config/cvpo_cfg.py, Safety-Gymnasium): gamma 0.995 (0.97 in its base config), 2-step
+    # returns, tau 0.05, 128x128 ReLU, actor lr 5e-4, critic lr 1e-3, minibatch 256, buffer 200,000,
+    # 0.2 gradient steps per env step (a cycle of 10 episodes of 1,000 steps, then 2,000 steps).
+    "cvpo": {"steps_per_epoch": 10_000, "update_every": 10_000, "update_iters": 2_000, "minibatch_size": 256,
+             "replay_size": 200_000, "n_step": 2, "gamma": 0.995, "polyak": 0.05, "hidden_sizes": (128, 128),
+             "activation": "relu", "actor_lr": 5e-4, "critic_lr": 1e-3, "normalize_obs": False,
+             "critic_l2_coeff": 0.0, "start_learning_steps": 0},
 }
 
 
@@ -384,7 +406,7 @@ def _check_values(cfg: TrainConfig) -> None:
 
     positive_int("total_steps", "steps_per_epoch", "num_envs", "update_iters", "minibatch_size", "episode_window",
                  "checkpoint_every", "pid_delay", "threads", "cg_iters", "backtrack_steps", "cpo_backtrack_steps",
-                 "fvp_subsample", "replay_size", "update_every", "policy_delay")
+                 "fvp_subsample", "replay_size", "update_every", "policy_delay", "n_step", "cvpo_num_samples")
     if not cfg.hidden_sizes or any(h < 1 for h in cfg.hidden_sizes):
         raise ValueError(f"hidden_sizes must be positive layer widths, got {list(cfg.hidden_sizes)}.")
     if cfg.steps_per_epoch % cfg.num_envs:
@@ -412,6 +434,8 @@ def _check_values(cfg: TrainConfig) -> None:
     finite("backtrack_ratio", low=0.0, high=1.0, low_open=True, high_open=True)
     finite("polyak", low=0.0, high=1.0, low_open=True)
     finite("sac_alpha", "exploration_noise", "policy_noise", "noise_clip", low=0.0)
+    finite("cvpo_estep_kl", "cvpo_estep_dual_max", "cvpo_estep_dual_lr", "cvpo_mstep_kl_mu", "cvpo_mstep_kl_std",
+           "cvpo_mstep_dual_max", "cvpo_mstep_dual_lr", low=0.0, low_open=True)
     finite("saute_gamma", low=0.0, high=1.0, low_open=True)
     finite("cost_limit", "critic_l2_coeff", "entropy_coeff", "lambda_init", "pid_kp", "pid_ki", "pid_kd",
            "pid_i_init", "simmer_max_step", "simmer_kp", "simmer_ki", "simmer_kaw", low=0.0)

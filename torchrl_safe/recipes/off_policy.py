@@ -43,7 +43,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data import LazyTensorStorage, MultiStep, ReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SoftUpdate
 from torchrl.record.loggers import get_logger
@@ -87,9 +87,20 @@ class OffPolicyUpdater:
         self.update_iters, self.policy_delay, self.max_grad_norm = update_iters, policy_delay, max_grad_norm
         self.target_updater = SoftUpdate(loss, tau=polyak)
         self.gradient_steps = 0
+        self._set_clip_groups(loss)
+
+    def _set_clip_groups(self, loss):
         groups = {"actor": loss.actor_network_params, "cost_qvalue": loss.cost_qvalue_network_params}
         groups["qvalue"] = _reward_critic_params(loss)
         self._clip_groups = [list(p.values(True, True)) for p in groups.values()]
+
+    def update(self, sample, steps: int) -> dict[str, float]:
+        """One update cycle: `steps` gradient steps on `sample()`; returns the metrics summed over them."""
+        sums: dict[str, float] = {}
+        for _ in range(steps):
+            for k, v in self.step(sample()).items():
+                sums[k] = sums.get(k, 0.0) + v
+        return sums
 
     def step(self, sample: TensorDictBase) -> dict[str, float]:
         out = self.loss(sample)
@@ -113,6 +124,56 @@ class OffPolicyUpdater:
         self.gradient_steps = int(state["gradient_steps"])
 
 
+class CVPOUpdater(OffPolicyUpdater):
+    """CVPO's update cycle (FSRL): M-step duals and their Adam reset, `steps` gradient steps (critics,
+    E-step dual, M-step actor and duals, target nets), then `pi_old <- pi`.
+
+    The E-step duals have their own Adam (`estep_dual_lr`), the M-step duals theirs (`mstep_dual_lr`);
+    `optimizer` holds the actor and the critics.
+    """
+
+    def __init__(self, loss, optimizer, nets, update_iters: int, polyak: float, max_grad_norm: float,
+                 estep_dual_lr: float, mstep_dual_lr: float):
+        super().__init__(loss, optimizer, nets, update_iters=update_iters, policy_delay=1, polyak=polyak,
+                         max_grad_norm=max_grad_norm)
+        self.estep_optimizer = torch.optim.Adam([loss.estep_dual], lr=estep_dual_lr)
+        self.mstep_dual_lr = mstep_dual_lr
+        self.mstep_optimizer = torch.optim.Adam([loss.mstep_dual], lr=mstep_dual_lr)
+
+    def _set_clip_groups(self, loss):
+        self._clip_groups = [list(p.values(True, True)) for p in (
+            loss.actor_network_params, loss.qvalue_network_params, loss.cost_qvalue_network_params)]
+
+    def update(self, sample, steps: int) -> dict[str, float]:
+        self.loss.reset_mstep_duals()
+        self.mstep_optimizer = torch.optim.Adam([self.loss.mstep_dual], lr=self.mstep_dual_lr)
+        sums = super().update(sample, steps)
+        self.loss.sync_old_actor()
+        return sums
+
+    def step(self, sample: TensorDictBase) -> dict[str, float]:
+        out = self.loss(sample)
+        total = sum(v for k, v in out.items() if k.startswith("loss_"))
+        for opt in (self.optimizer, self.estep_optimizer, self.mstep_optimizer):
+            opt.zero_grad(set_to_none=True)
+        total.backward()
+        for params in self._clip_groups:
+            torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+        for opt in (self.optimizer, self.estep_optimizer, self.mstep_optimizer):
+            opt.step()
+        self.loss.project_duals()
+        self.gradient_steps += 1
+        self.target_updater.step()
+        return {k: float(v.detach().sum()) for k, v in out.items() if v.numel() <= 8}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "estep_optimizer": self.estep_optimizer.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.estep_optimizer.load_state_dict(state["estep_optimizer"])
+
+
 class _Explore(TensorDictModuleBase):
     """The behaviour policy: uniform random actions while `random`, else the actor (SAC: a sample;
     TD3/DDPG: the deterministic action plus Gaussian `noise`, clamped to the bounds)."""
@@ -133,8 +194,8 @@ class _Explore(TensorDictModuleBase):
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             action = self.actor(td.select("observation")).get("action")
         if not self.stochastic and self.noise > 0:
-            action = (action + self.noise * torch.randn_like(action)).clamp(self.low, self.high)
-        td.set("action", action)
+            action = action + self.noise * torch.randn_like(action)
+        td.set("action", torch.maximum(torch.minimum(action, self.high), self.low))  # CVPO's Gaussian samples
         return td
 
 
@@ -177,14 +238,20 @@ def build_off_policy_run(cfg: TrainConfig) -> OffPolicyParts:
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
     env = make_training_env(cfg, algorithm)
+    episode_length = env.base_env.max_episode_steps
+    if "fixed_horizon" in algorithm.tags and not isinstance(episode_length, int):
+        env.close()
+        raise ValueError(f"{cfg.algo} needs a fixed episode length (its per-step cost limit is "
+                         f"d (1 - gamma^T) / ((1 - gamma) T)); task {cfg.env} has none: set max_episode_steps.")
     try:
         num_costs = env.full_reward_spec[COST_KEY].shape[-1]
         spec = env.action_spec
         nets = make_off_policy_networks(env.observation_spec["observation"].shape[-1], spec.shape[-1], num_costs,
                                         cfg.hidden_sizes, cfg.activation, stochastic="stochastic" in algorithm.tags,
+                                        squash="gaussian" not in algorithm.tags,
                                         action_low=spec.space.low.reshape(-1, spec.shape[-1])[0].cpu(),
                                         action_high=spec.space.high.reshape(-1, spec.shape[-1])[0].cpu())
-        loss = algorithm.make_loss(cfg, nets, num_costs)
+        loss = algorithm.make_loss(cfg, nets, num_costs, episode_length)
         loss.make_value_estimator(gamma=cfg.gamma)
         if cfg.device != "cpu":
             loss.to(cfg.device)
@@ -199,7 +266,6 @@ def build_off_policy_run(cfg: TrainConfig) -> OffPolicyParts:
     except Exception:
         env.close()
         raise
-    episode_length = env.base_env.max_episode_steps
     buffer = ReplayBuffer(storage=LazyTensorStorage(cfg.replay_size, device=cfg.device),
                           batch_size=cfg.minibatch_size)
     policy = _Explore(nets.actor, spec, nets.stochastic, cfg.exploration_noise)
@@ -348,9 +414,13 @@ class OffPolicyRun:
         env_state = {k: v.clone() for k, v in p.env.transform.state_dict().items()}
         rng = self._rng_to_restore if self._rng_to_restore is not None else rng_state()
         self._rng_to_restore = None
+        postproc = None
+        if cfg.n_step > 1:  # n-step returns, looking ahead within each collected batch
+            postproc = MultiStep(cfg.gamma, cfg.n_step)
+            postproc.reward_keys = ("reward", COST_KEY)
         collector = Collector(p.env, p.policy, frames_per_batch=cfg.update_every, total_frames=cfg.steps_per_epoch,
                               auto_register_policy_transforms=False, device=p.env.device, trust_policy=True,
-                              track_traj_ids=False)
+                              track_traj_ids=False, postproc=postproc)
         p.env.transform.load_state_dict(env_state)
         set_rng_state(rng)
         p.env.set_seed(episode_seed(cfg.seed, self.epoch, num_envs))
@@ -363,7 +433,7 @@ class OffPolicyRun:
         t0 = time.perf_counter()
         p.policy.random = self.env_steps < cfg.start_learning_steps
         collector = self._collector(num_envs)
-        finished, costs, sums, update_metrics, updates = [], [], {}, {}, 0
+        finished, costs, sums, updates = [], [], {}, 0
         try:
             for batch in collector:
                 batch = batch.reshape(-1)
@@ -372,25 +442,24 @@ class OffPolicyRun:
                 stats = episode_statistics(batch)
                 finished.append(stats)
                 costs.append(batch.get(("next", COST_KEY)))
-                p.buffer.extend(batch.select(*_STORED_KEYS).clone())
+                p.buffer.extend(batch.select(*_STORED_KEYS, *(("steps_to_next_obs",) if cfg.n_step > 1 else ())).clone())
                 self.env_steps += batch.numel()
                 p.policy.random = self.env_steps < cfg.start_learning_steps
                 if self.env_steps > cfg.start_learning_steps and len(p.buffer) >= cfg.minibatch_size:
-                    for _ in range(cfg.update_iters):
-                        update_metrics = p.updater.step(p.buffer.sample())
-                        updates += 1
-                        for k, v in update_metrics.items():
-                            sums[k] = sums.get(k, 0.0) + v
+                    for k, v in p.updater.update(p.buffer.sample, cfg.update_iters).items():
+                        sums[k] = sums.get(k, 0.0) + v
+                    updates += cfg.update_iters
         finally:
             collector.shutdown()
         self._check_finite_update(sums, epoch)
         # the multiplier, once per epoch, from the recent finished episodes
         if p.controller is not None and epoch > cfg.lambda_warmup_epochs:
             multiplier = p.controller.update(episode_cost)
-        else:
+        else:  # a frozen multiplier, or CVPO's E-step lam
             multiplier = p.loss.lagrange_multiplier.detach().cpu()
         feedback = ConstraintFeedback.of(episode_cost, p.cost_limit, multiplier, episodes=len(p.window))
-        p.loss.set_multiplier(feedback.multiplier)
+        if p.controller is not None:
+            p.loss.set_multiplier(feedback.multiplier)
         self.epoch = epoch
         rewards = torch.cat([s["reward"] for s in finished])
         ep_costs = torch.cat([s["cost"] for s in finished])

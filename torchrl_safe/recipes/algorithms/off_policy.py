@@ -1,11 +1,13 @@
-"""The off-policy family: `sac`, `sac_lag`, `sac_pid`, `td3`, `td3_lag`, `td3_pid`, `ddpg`, `ddpg_lag`.
+"""The off-policy family: `sac`, `sac_lag`, `sac_pid`, `td3`, `td3_lag`, `td3_pid`, `ddpg`, `ddpg_lag`, `cvpo`.
 
 Each trains one of `SACLagLoss`, `TD3LagLoss`, `DDPGLagLoss` (torchrl_safe.objectives.off_policy)
 in the off-policy loop (`torchrl_safe.recipes.off_policy.OffPolicyRun`, tag `off_policy`); they
 differ in the multiplier: none (the cost critic still learns), gradient (`*_lag`) or PID (`*_pid`).
 `make_loss(cfg, nets, num_costs)` receives the `OffPolicyNetworks`; `make_updater` returns an
 `OffPolicyUpdater`. OmniSafe's off-policy defaults are the `omnisafe_offpolicy` preset (the default
-of `torchrl-safe train` for these algorithms).
+of `torchrl-safe train` for these algorithms). `cvpo` trains `CVPOLoss` with its own duals (no
+episode-cost controller: its `lam` is the E-step's) and `CVPOUpdater`; FSRL's defaults are the
+`cvpo` preset. Its `make_loss` also receives the episode length (the per-step cost limit).
 
 >>> from torchrl_safe.recipes.algorithms.off_policy import SAC_LAG
 >>> SAC_LAG.multiplier, SAC_LAG.tags
@@ -16,7 +18,7 @@ from __future__ import annotations
 
 from ..algorithm import Algorithm
 
-__all__ = ["ALGORITHMS", "SAC", "SAC_LAG", "SAC_PID", "TD3", "TD3_LAG", "TD3_PID", "DDPG", "DDPG_LAG",
+__all__ = ["ALGORITHMS", "CVPO", "SAC", "SAC_LAG", "SAC_PID", "TD3", "TD3_LAG", "TD3_PID", "DDPG", "DDPG_LAG",
            "is_off_policy"]
 
 
@@ -32,7 +34,7 @@ def _normalization(cfg, multiplier: str) -> str:
 
 
 def _make_loss(kind: str, multiplier: str):
-    def make_loss(cfg, nets, num_costs: int):
+    def make_loss(cfg, nets, num_costs: int, episode_length: int):
         from ...objectives.off_policy import DDPGLagLoss, SACLagLoss, TD3LagLoss
 
         common = dict(num_constraints=num_costs, penalty_normalization=_normalization(cfg, multiplier))
@@ -48,6 +50,25 @@ def _make_loss(kind: str, multiplier: str):
                            **common)
 
     return make_loss
+
+
+def _make_cvpo_loss(cfg, nets, num_costs: int, episode_length: int):
+    from ...objectives.cvpo import CVPOLoss
+
+    return CVPOLoss(nets.actor, nets.qvalue, nets.cost_qvalue, cost_limit=cfg.cost_limit,
+                    episode_length=episode_length, gamma=cfg.gamma, num_constraints=num_costs,
+                    num_samples=cfg.cvpo_num_samples, estep_kl=cfg.cvpo_estep_kl,
+                    estep_dual_max=cfg.cvpo_estep_dual_max, mstep_kl_mu=cfg.cvpo_mstep_kl_mu,
+                    mstep_kl_std=cfg.cvpo_mstep_kl_std, mstep_dual_max=cfg.cvpo_mstep_dual_max,
+                    action_spec=nets.action_spec)
+
+
+def _make_cvpo_updater(cfg, nets, loss, optimizer):
+    from ..off_policy import CVPOUpdater
+
+    return CVPOUpdater(loss, optimizer, nets, update_iters=cfg.update_iters, polyak=cfg.polyak,
+                       max_grad_norm=cfg.max_grad_norm, estep_dual_lr=cfg.cvpo_estep_dual_lr,
+                       mstep_dual_lr=cfg.cvpo_mstep_dual_lr)
 
 
 def _make_updater(cfg, nets, loss, optimizer):
@@ -71,4 +92,8 @@ TD3_PID = _algo("td3_pid", "td3", "pid", "TD3 with the PID Lagrangian")
 DDPG = _algo("ddpg", "ddpg", "none", "DDPG, unconstrained (Lillicrap et al. 2016)")
 DDPG_LAG = _algo("ddpg_lag", "ddpg", "lagrange", "DDPG-Lagrangian: DDPG with a cost critic and a gradient multiplier")
 
-ALGORITHMS = (SAC, SAC_LAG, SAC_PID, TD3, TD3_LAG, TD3_PID, DDPG, DDPG_LAG)
+CVPO = Algorithm("cvpo", "CVPO: constrained variational policy optimization, E-step dual and KL-bounded M-step "
+                 "(Liu et al. 2022)", _make_cvpo_loss, _make_cvpo_updater,
+                 tags=("off_policy", "stochastic", "gaussian", "fixed_horizon"))
+
+ALGORITHMS = (SAC, SAC_LAG, SAC_PID, TD3, TD3_LAG, TD3_PID, DDPG, DDPG_LAG, CVPO)
