@@ -58,6 +58,9 @@ def test_config_checks_name_the_field():
         _cfg(update_every=7)
     with pytest.raises(ValueError, match="polyak"):
         _cfg(polyak=0.0)
+    with pytest.raises(ValueError, match="update_every .* multiple of num_envs"):
+        OffPolicyRun(_cfg(update_every=5, steps_per_epoch=80, num_envs=2), "/tmp/never_created_off_policy",
+                     progress=False)
     with pytest.raises(ValueError, match="replay_size"):
         OffPolicyRun(_cfg(replay_size=8), "/tmp/never_created_off_policy", progress=False)
     with pytest.raises(ValueError, match="off-policy"):

@@ -41,7 +41,7 @@ def test_config_validation(kwargs, match):
 
 def test_an_unknown_algorithm_is_refused_by_the_build(tmp_path):
     with pytest.raises(ValueError, match="algo must be one of"):
-        OnPolicyRun(tiny(algo="sac"), tmp_path / "run", progress=False)
+        OnPolicyRun(tiny(algo="no_such_algo"), tmp_path / "run", progress=False)
     assert not (tmp_path / "run").exists(), "a start that fails leaves no run directory"
 
 

@@ -269,7 +269,7 @@ def test_bad_command_lines_are_one_line_errors_and_leave_nothing_behind(tmp_path
         (["--set", "lambda_max=-1"], "lambda_max"),
         (["--eval-episodes", "-1"], "eval_episodes must be >= 0"),
         (["--total-steps", "100"], "below one epoch"),
-        (["--algo", "sac"], "algo must be one of"),
+        (["--algo", "no_such_algo"], "algo must be one of"),
         (["--env", "SafetyNope-v0"], "Unknown task id"),
     ]
     for extra, needle in cases:

@@ -416,9 +416,8 @@ def _check_values(cfg: TrainConfig) -> None:
                          f"({cfg.steps_per_epoch}): {cfg.num_epochs or 1} epochs would not be {cfg.total_steps} steps.")
     if cfg.minibatch_size > cfg.steps_per_epoch:
         raise ValueError(f"minibatch_size ({cfg.minibatch_size}) exceeds steps_per_epoch ({cfg.steps_per_epoch}).")
-    if cfg.steps_per_epoch % cfg.update_every or cfg.update_every % cfg.num_envs:
-        raise ValueError(f"update_every ({cfg.update_every}) must divide steps_per_epoch ({cfg.steps_per_epoch}) "
-                         f"and be a multiple of num_envs ({cfg.num_envs}).")
+    if cfg.steps_per_epoch % cfg.update_every:
+        raise ValueError(f"update_every ({cfg.update_every}) must divide steps_per_epoch ({cfg.steps_per_epoch}).")
     if cfg.start_learning_steps < 0 or cfg.lambda_warmup_epochs < 0:
         raise ValueError("start_learning_steps and lambda_warmup_epochs must be >= 0, got "
                          f"{cfg.start_learning_steps} and {cfg.lambda_warmup_epochs}.")

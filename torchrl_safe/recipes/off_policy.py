@@ -45,7 +45,6 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, MultiStep, ReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.objectives import SoftUpdate
 from torchrl.record.loggers import get_logger
 
 from ..envs.cost_spec import COST_KEY
@@ -58,120 +57,12 @@ from .feedback import ConstraintFeedback
 from .loop import CHECKPOINT, LOG_NAME, NonFiniteError, _claim_run_dir, _truncate_csv_logs, episode_statistics
 from .off_policy_models import OffPolicyNetworks, make_off_policy_networks
 from .registry import get_algorithm
+from .updaters.off_policy import OffPolicyUpdater, reward_critic_params
 
-__all__ = ["OffPolicyRun", "OffPolicyUpdater", "OffPolicyParts", "build_off_policy_run", "off_policy_epoch_line"]
+__all__ = ["OffPolicyRun", "OffPolicyParts", "build_off_policy_run", "off_policy_epoch_line"]
 
 _STORED_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", COST_KEY),
                 ("next", "done"), ("next", "terminated"))
-
-
-def _reward_critic_params(loss):
-    """The reward critics' parameters (`qvalue_network_params` of SAC/TD3, `value_network_params` of DDPG)."""
-    params = getattr(loss, "qvalue_network_params", None)
-    return loss.value_network_params if params is None else params
-
-
-class OffPolicyUpdater:
-    """`update(batch) -> metrics`: `update_iters` gradient steps on replay samples, target updates.
-
-    Every gradient step takes the critics' losses; every `policy_delay`-th also the actor's
-    (and SAC's entropy weight) and then a soft update of the target nets (`polyak`). One
-    Adam over all parameter groups; gradients clipped per network to `max_grad_norm`.
-    The critics and the actor are stepped together on one sample (OmniSafe steps the critics
-    first and computes the actor loss with the updated critics).
-    """
-
-    def __init__(self, loss, optimizer, nets: OffPolicyNetworks, update_iters: int, policy_delay: int, polyak: float,
-                 max_grad_norm: float):
-        self.loss, self.optimizer, self.nets = loss, optimizer, nets
-        self.update_iters, self.policy_delay, self.max_grad_norm = update_iters, policy_delay, max_grad_norm
-        self.target_updater = SoftUpdate(loss, tau=polyak)
-        self.gradient_steps = 0
-        self._set_clip_groups(loss)
-
-    def _set_clip_groups(self, loss):
-        groups = {"actor": loss.actor_network_params, "cost_qvalue": loss.cost_qvalue_network_params}
-        groups["qvalue"] = _reward_critic_params(loss)
-        self._clip_groups = [list(p.values(True, True)) for p in groups.values()]
-
-    def update(self, sample, steps: int) -> dict[str, float]:
-        """One update cycle: `steps` gradient steps on `sample()`; returns the metrics summed over them."""
-        sums: dict[str, float] = {}
-        for _ in range(steps):
-            for k, v in self.step(sample()).items():
-                sums[k] = sums.get(k, 0.0) + v
-        return sums
-
-    def step(self, sample: TensorDictBase) -> dict[str, float]:
-        out = self.loss(sample)
-        actor_step = (self.gradient_steps + 1) % self.policy_delay == 0
-        total = sum(v for k, v in out.items() if k.startswith("loss_") and (actor_step or k not in
-                                                                           ("loss_actor", "loss_alpha")))
-        self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        for params in self._clip_groups:
-            torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
-        self.optimizer.step()
-        self.gradient_steps += 1
-        if actor_step:
-            self.target_updater.step()
-        return {k: float(v.detach().sum()) for k, v in out.items() if v.numel() <= 8}
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"gradient_steps": self.gradient_steps}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.gradient_steps = int(state["gradient_steps"])
-
-
-class CVPOUpdater(OffPolicyUpdater):
-    """CVPO's update cycle (FSRL): M-step duals and their Adam reset, `steps` gradient steps (critics,
-    E-step dual, M-step actor and duals, target nets), then `pi_old <- pi`.
-
-    The E-step duals have their own Adam (`estep_dual_lr`), the M-step duals theirs (`mstep_dual_lr`);
-    `optimizer` holds the actor and the critics.
-    """
-
-    def __init__(self, loss, optimizer, nets, update_iters: int, polyak: float, max_grad_norm: float,
-                 estep_dual_lr: float, mstep_dual_lr: float):
-        super().__init__(loss, optimizer, nets, update_iters=update_iters, policy_delay=1, polyak=polyak,
-                         max_grad_norm=max_grad_norm)
-        self.estep_optimizer = torch.optim.Adam([loss.estep_dual], lr=estep_dual_lr)
-        self.mstep_dual_lr = mstep_dual_lr
-        self.mstep_optimizer = torch.optim.Adam([loss.mstep_dual], lr=mstep_dual_lr)
-
-    def _set_clip_groups(self, loss):
-        self._clip_groups = [list(p.values(True, True)) for p in (
-            loss.actor_network_params, loss.qvalue_network_params, loss.cost_qvalue_network_params)]
-
-    def update(self, sample, steps: int) -> dict[str, float]:
-        self.loss.reset_mstep_duals()
-        self.mstep_optimizer = torch.optim.Adam([self.loss.mstep_dual], lr=self.mstep_dual_lr)
-        sums = super().update(sample, steps)
-        self.loss.sync_old_actor()
-        return sums
-
-    def step(self, sample: TensorDictBase) -> dict[str, float]:
-        out = self.loss(sample)
-        total = sum(v for k, v in out.items() if k.startswith("loss_"))
-        for opt in (self.optimizer, self.estep_optimizer, self.mstep_optimizer):
-            opt.zero_grad(set_to_none=True)
-        total.backward()
-        for params in self._clip_groups:
-            torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
-        for opt in (self.optimizer, self.estep_optimizer, self.mstep_optimizer):
-            opt.step()
-        self.loss.project_duals()
-        self.gradient_steps += 1
-        self.target_updater.step()
-        return {k: float(v.detach().sum()) for k, v in out.items() if v.numel() <= 8}
-
-    def state_dict(self) -> dict[str, Any]:
-        return {**super().state_dict(), "estep_optimizer": self.estep_optimizer.state_dict()}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        self.estep_optimizer.load_state_dict(state["estep_optimizer"])
 
 
 class _Explore(TensorDictModuleBase):
@@ -230,6 +121,9 @@ def build_off_policy_run(cfg: TrainConfig) -> OffPolicyParts:
         raise ValueError(f"algo {cfg.algo!r} is on-policy: train it with OnPolicyRun.")
     if cfg.eval_episodes:
         raise ValueError("eval_episodes: the off-policy loop has no final evaluation yet; set eval_episodes=0.")
+    if cfg.update_every % cfg.num_envs:
+        raise ValueError(f"update_every ({cfg.update_every}) must be a multiple of num_envs ({cfg.num_envs}): "
+                         "each update cycle follows one step of every sub-env.")
     if cfg.replay_size < cfg.minibatch_size:
         raise ValueError(f"replay_size ({cfg.replay_size}) is below minibatch_size ({cfg.minibatch_size}).")
     _check_machine(cfg)
@@ -257,7 +151,7 @@ def build_off_policy_run(cfg: TrainConfig) -> OffPolicyParts:
             loss.to(cfg.device)
         groups = [{"params": list(loss.actor_network_params.values(True, True)), "lr": cfg.actor_lr}]
         critics = [*loss.cost_qvalue_network_params.values(True, True)]
-        critics += [*_reward_critic_params(loss).values(True, True)]
+        critics += [*reward_critic_params(loss).values(True, True)]
         groups.append({"params": critics, "lr": cfg.critic_lr})
         if getattr(loss, "log_alpha", None) is not None and loss.log_alpha.requires_grad:
             groups.append({"params": [loss.log_alpha], "lr": cfg.actor_lr})

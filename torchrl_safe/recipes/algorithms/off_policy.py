@@ -64,7 +64,7 @@ def _make_cvpo_loss(cfg, nets, num_costs: int, episode_length: int):
 
 
 def _make_cvpo_updater(cfg, nets, loss, optimizer):
-    from ..off_policy import CVPOUpdater
+    from ..updaters.off_policy import CVPOUpdater
 
     return CVPOUpdater(loss, optimizer, nets, update_iters=cfg.update_iters, polyak=cfg.polyak,
                        max_grad_norm=cfg.max_grad_norm, estep_dual_lr=cfg.cvpo_estep_dual_lr,
@@ -72,7 +72,7 @@ def _make_cvpo_updater(cfg, nets, loss, optimizer):
 
 
 def _make_updater(cfg, nets, loss, optimizer):
-    from ..off_policy import OffPolicyUpdater
+    from ..updaters.off_policy import OffPolicyUpdater
 
     return OffPolicyUpdater(loss, optimizer, nets, update_iters=cfg.update_iters, policy_delay=cfg.policy_delay,
                             polyak=cfg.polyak, max_grad_norm=cfg.max_grad_norm)
