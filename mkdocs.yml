@@ -14,6 +14,7 @@ nav:
       - "Almost surely safe: Sauté and Simmer": tutorials/saute-simmer.md
       - "IP3O: incentivising safer actions": tutorials/ip3o.md
       - Trust regions and CPO in TorchRL: tutorials/trust-regions.md
+      - Off-policy safe RL in TorchRL: tutorials/off-policy.md
   - Tasks:
       - Velocity tasks: tasks/velocity.md
       - Navigation tasks: tasks/navigation.md
