@@ -118,20 +118,20 @@ def _run_class(algo: str):
 
 
 def _run_train(args) -> int:
-
     if args.resume and args.overwrite:
         raise ValueError("--resume and --overwrite exclude each other.")
+    if args.resume and args.preset is not None:
+        raise ValueError("--resume continues the run as configured: --preset cannot change it.")
+    # the command line is checked in full before torch is imported
+    given = _given(args) if args.resume else None
+    cfg, notes = (None, []) if args.resume else config_from_args(args)
     if args.resume:
-        if args.preset is not None:
-            raise ValueError("--resume continues the run as configured: --preset cannot change it.")
-        given = _given(args)
         described = args.out / "config.json"
         algo = TrainConfig.load(described).algo if described.is_file() else _DEFAULTS.algo
-        run_class, epoch_line = _run_class(algo)
+        run_class, epoch_line = _run_class(algo)  # imports torch
         run = run_class.resume(args.out, total_steps=given.pop("total_steps", None), progress=not args.no_progress,
-                                 expect=given)
+                               expect=given)
     else:
-        cfg, notes = config_from_args(args)
         for note in notes:
             print(f"note: {note}")
         run_class, epoch_line = _run_class(cfg.algo)

@@ -1,7 +1,7 @@
 """Value estimation for the cost: GAE (or any TorchRL estimator) on ``("next", "cost")``.
 
-The cost is reward-like (see :mod:`torchrl_safe.envs.cost_spec`), so TorchRL's
-value estimators apply to it once their keys point at the cost entries::
+The cost is reward-like (see `torchrl_safe.envs.cost_spec`), so TorchRL's
+value estimators apply to it once their keys point at the cost entries:
 
     GAE(...).set_keys(reward="cost", value="cost_value",
                       advantage="cost_advantage", value_target="cost_value_target")
@@ -9,18 +9,20 @@ value estimators apply to it once their keys point at the cost entries::
 Two details are handled here:
 
 - the estimator is built from TorchRL's value-estimator registry, the same
-  one :meth:`~torchrl.objectives.LossModule.make_value_estimator` uses, so the
+  one `make_value_estimator` uses, so the
   cost estimator has the same type and defaults as the reward one;
 - with ``m > 1`` constraints the cost and the cost critic output are
   ``[*batch, T, m]`` while done flags stay ``[*batch, T, 1]``; TorchRL's
-  estimators need equal shapes, so :class:`CostValueEstimator` broadcasts the
+  estimators need equal shapes, so `CostValueEstimator` broadcasts the
   flags to ``m`` columns (on a shallow copy; the input flags are untouched).
 """
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
@@ -46,7 +48,7 @@ class CostValueEstimator(nn.Module):
     broadcast to the ``m`` cost columns when needed.
 
     Args:
-        estimator: a TorchRL value estimator (e.g. :class:`~torchrl.objectives.value.GAE`)
+        estimator: a TorchRL value estimator (e.g. `GAE`)
             whose ``reward`` key is the cost (relative to ``"next"``) and whose
             ``value`` key is an out_key of the cost critic.
 
@@ -101,6 +103,32 @@ class CostValueEstimator(nn.Module):
                 "be relative to 'next' (e.g. 'cost', not ('next', 'cost'))."
             )
         m = cost.shape[-1]
+        try:
+            return self._estimate(tensordict, m, keys, *args, **kwargs)
+        except RuntimeError as err:
+            width = self._critic_width(tensordict, kwargs.get("params"))
+            if width is not None and width != m:
+                raise ValueError(
+                    f"The cost critic writes {keys.value!r} with {width} columns but the cost {cost_key!r} has "
+                    f"{m} (shape {tuple(cost.shape)}): the cost critic needs one output per constraint "
+                    f"(num_constraints={m})."
+                ) from err
+            raise
+
+    def _critic_width(self, tensordict: TensorDictBase, params) -> int | None:
+        """The width of the cost critic's output on one sample of ``tensordict`` (``None`` if it cannot run)."""
+        net = self.value_network
+        if net is None or tensordict.numel() == 0:
+            return None
+        sample = tensordict.reshape(-1)[:1].copy()
+        try:
+            with torch.no_grad(), (params.to_module(net) if params is not None else contextlib.nullcontext()):
+                value = net(sample).get(self.estimator.tensor_keys.value, None)
+        except Exception:  # the estimator's own error is the better message then
+            return None
+        return None if value is None else value.shape[-1]
+
+    def _estimate(self, tensordict: TensorDictBase, m: int, keys, *args, **kwargs) -> TensorDictBase:
         flag_keys = [k for k in dict.fromkeys((keys.done, keys.terminated, "truncated")) if _next(k) in tensordict.keys(True)]
         to_expand = [k for k in flag_keys if tensordict.get(_next(k)).shape[-1] != m]
         if not to_expand:
@@ -140,7 +168,7 @@ def make_cost_value_estimator(
 
     Args:
         cost_critic: the cost critic; ``cost_value_key`` must be one of its out_keys.
-        value_type: the estimator (a :class:`~torchrl.objectives.ValueEstimators`
+        value_type: the estimator (a `ValueEstimators`
             member or its string alias). Defaults to GAE.
 
     Keyword Args:
@@ -155,7 +183,7 @@ def make_cost_value_estimator(
             defaults are the registry's (GAE: ``gamma=0.99``, ``lmbda=0.95``).
 
     Returns:
-        a :class:`CostValueEstimator`.
+        a `CostValueEstimator`.
     """
     if isinstance(cost_key, tuple) and cost_key and cost_key[0] == "next":
         raise ValueError(

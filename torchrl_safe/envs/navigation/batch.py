@@ -2,7 +2,7 @@
 
 The Python bindings' ``mj_step`` holds the GIL (a thread pool over ``mj_step`` gains nothing,
 measured), so with ``num_threads > 1`` the physics of all worlds runs in one call of MuJoCo's
-own thread pool, :class:`mujoco.batch.Batch` (persistent, one model per world; bit-identical
+own thread pool, `mujoco.batch.Batch` (persistent, one model per world; bit-identical
 to stepping each world alone). Each world's ``MjData`` is then refreshed from the batch
 (a few microseconds) and the lidar, rewards and costs are computed per world in numpy.
 ``benchmarks/nav_throughput.py`` measures the gain against a single env.
@@ -33,16 +33,17 @@ __all__ = ["NavigationEnvBatch", "make_navigation_batch"]
 
 
 class NavigationEnvBatch(EnvBatch):
-    """N :class:`SafetyNavigationEnv` of one task, stepped in one process.
+    """N `SafetyNavigationEnv` of one task, stepped in one process.
 
     Args:
         num_envs: number of worlds N.
-        robot: ``"Point"`` or ``"Car"`` (see :class:`SafetyNavigationEnv`).
+        robot: ``"Point"``, ``"Car"``, ``"Doggo"``, ``"Racecar"`` or ``"Ant"`` (see
+            `SafetyNavigationEnv`).
         task: ``"Goal"``, ``"Button"`` or ``"Push"``.
         level: 0, 1 or 2.
         num_threads: threads of MuJoCo's batch; ``None`` uses ``min(N, os.cpu_count())``;
             1 steps the worlds one after the other with plain ``mj_step``.
-        **env_kwargs: passed to each :class:`SafetyNavigationEnv` (e.g. ``faithful_ccd``).
+        **env_kwargs: passed to each `SafetyNavigationEnv` (e.g. ``faithful_ccd``).
 
     ``step`` does not reset finished worlds: the caller resets them (TorchRL's ``"_reset"``
     mask does). ``cost`` is the indicator, shape ``[N, 1]``.
@@ -64,8 +65,9 @@ class NavigationEnvBatch(EnvBatch):
         self.envs = [SafetyNavigationEnv(robot, task, level, **env_kwargs) for _ in range(num_envs)]
         self.num_envs = num_envs
         self.observation_size = int(self.envs[0].observation_space.shape[0])
-        self.action_low = np.full(2, -1.0)
-        self.action_high = np.full(2, 1.0)
+        space = self.envs[0].action_space
+        self.action_low = np.asarray(space.low, dtype=np.float64)
+        self.action_high = np.asarray(space.high, dtype=np.float64)
         n, d = num_envs, self.observation_size
         self._obs = np.zeros((n, d))
         self._reward = np.zeros(n)
@@ -97,10 +99,12 @@ class NavigationEnvBatch(EnvBatch):
         env = self.envs[i]
         mujoco.mj_getState(env.model, env.data, self._mb.state[i], self._spec)
 
-    def reset(self, indices: np.ndarray, seeds: Sequence[int | None]) -> np.ndarray:
+    def reset(self, indices: np.ndarray, seeds: Sequence[int | None],
+              options: Sequence[dict | None] | None = None) -> np.ndarray:
         out = np.empty((len(indices), self.observation_size))
-        for k, (i, seed) in enumerate(zip(indices, seeds)):
-            out[k] = self.envs[i].reset(seed=None if seed is None else int(seed))[0]
+        options = [None] * len(indices) if options is None else options
+        for k, (i, seed, opt) in enumerate(zip(indices, seeds, options)):
+            out[k] = self.envs[i].reset(seed=None if seed is None else int(seed), options=opt)[0]
         if self._mb is not None and len(indices):
             self._mb.set_models([e.model for e in self.envs])  # reset edits the models
             for i in indices:
