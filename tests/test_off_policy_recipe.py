@@ -116,3 +116,15 @@ def test_cli_dispatches_off_policy_algorithms(tmp_path, capsys):
     assert state["config"]["algo"] == "td3_lag" and state["config"]["save_buffer"] is True
     assert state["config"]["replay_size"] == 1_000_000  # the omnisafe_offpolicy preset is the default
     assert state["buffer"]["writer"]["_write_count"] == 80
+
+
+@pytest.mark.parametrize("algo", ["sac_lag", "td3_lag", "cvpo"])
+def test_the_rollout_actor_is_the_trained_actor(algo, tmp_path):
+    run = OffPolicyRun(_cfg(algo, total_steps=80, save_buffer=False), tmp_path / "r", progress=False)
+    before = [p.detach().clone() for p in run.parts.nets.actor.parameters()]
+    run.train()
+    rollout = list(run.parts.nets.actor.parameters())
+    trained = [p for p in run.parts.loss.actor_network_params.values(True, True) if p.requires_grad]
+    assert len(rollout) == len(trained)
+    assert all(torch.equal(a.detach(), b.detach()) for a, b in zip(rollout, trained))
+    assert any(not torch.equal(a.detach(), b) for a, b in zip(rollout, before))

@@ -6,10 +6,12 @@ Safe RL as inference, in two steps per gradient step, with FSRL's defaults:
 values `Q_R(s, a_k)` (the minimum of the twin reward critics) and `Q_C(s, a_k)` (`[m]`)
 from the current critics. The best non-parametric policy within a KL ball and the cost
 limit, `max_q E_q[Q_R]` s.t. `E_q[Q_C] <= q_c_limit`, `E_s KL(q || pi_old) <= estep_kl`, is
-`q(a_k|s) = softmax_k((Q_R - lam . Q_C) / eta)`, with `(eta, lam)` minimising the dual::
+`q(a_k|s) = softmax_k((Q_R - lam . Q_C) / eta)`, with `(eta, lam)` minimising the dual:
 
-    g(eta, lam) = eta * estep_kl + lam . q_c_limit
-                  + eta * mean_s (logsumexp_k((Q_R - lam . Q_C) / eta) - log K)
+```text
+g(eta, lam) = eta * estep_kl + lam . q_c_limit
+              + eta * mean_s (logsumexp_k((Q_R - lam . Q_C) / eta) - log K)
+```
 
 `loss_estep_dual = g`, differentiable in the `estep_dual` parameter `[eta, lam_1..m]` only
 (one optimiser step per gradient step, FSRL lr 0.02; `project_duals` clamps it to
@@ -17,12 +19,14 @@ limit, `max_q E_q[Q_R]` s.t. `E_q[Q_C] <= q_c_limit`, `E_s KL(q || pi_old) <= es
 `q_c_limit = d (1 - gamma^T) / ((1 - gamma) T)` for an episode limit `d` over `T` steps.
 
 **M-step.** Weighted maximum likelihood of the samples with decoupled KL trust regions
-(Abdolmaleki et al. 2018), `mu, sigma` the current Gaussian, `mu_o, sigma_o` the old::
+(Abdolmaleki et al. 2018), `mu, sigma` the current Gaussian, `mu_o, sigma_o` the old:
 
-    loss_mle = -mean_{s,k} q(a_k|s) (log N(a_k; mu, sigma_o) + log N(a_k; mu_o, sigma))
-    kl_mu    = mean_s sum_j (mu_o - mu)^2 / (2 sigma_o^2)
-    kl_std   = mean_s sum_j (log(sigma^2 / sigma_o^2) + sigma_o^2 / sigma^2 - 1) / 2
-    loss_actor = loss_mle + a_mu (kl_mu - mstep_kl_mu) + a_std (kl_std - mstep_kl_std)
+```text
+loss_mle = -mean_{s,k} q(a_k|s) (log N(a_k; mu, sigma_o) + log N(a_k; mu_o, sigma))
+kl_mu    = mean_s sum_j (mu_o - mu)^2 / (2 sigma_o^2)
+kl_std   = mean_s sum_j (log(sigma^2 / sigma_o^2) + sigma_o^2 / sigma^2 - 1) / 2
+loss_actor = loss_mle + a_mu (kl_mu - mstep_kl_mu) + a_std (kl_std - mstep_kl_std)
+```
 
 with `a_mu, a_std` the M-step duals (parameter `mstep_dual`) clipped to `[0, mstep_dual_max]`;
 `loss_mstep_dual = mstep_dual . (eps - kl)` (kl detached) raises a dual while its KL

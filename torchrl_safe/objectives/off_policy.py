@@ -20,11 +20,13 @@ the current actor's deterministic action (`"deterministic"`, OmniSafe 0.5.0's
 **Actor.** With `L_R` the parent's per-sample actor loss on the same action
 (SAC: `alpha log pi(a|s) - min_j Q_Rj(s, a)`, `a ~ pi` reparametrised; TD3:
 `-Q_R1(s, pi(s))`; DDPG: `-Q_R(s, pi(s))`) and `Q_C(s, a)` with the cost critic's
-parameters detached::
+parameters detached:
 
-    "sum"  (default, OmniSafe):   loss_actor = mean((L_R + lam . Q_C) / (1 + sum(lam)))
-    "none" (the papers):          loss_actor = mean(L_R + lam . Q_C)
-    "diff":                       loss_actor = mean((1 - sum(lam)) L_R + lam . Q_C)
+```text
+"sum"  (default, OmniSafe):   loss_actor = mean((L_R + lam . Q_C) / (1 + sum(lam)))
+"none" (the papers):          loss_actor = mean(L_R + lam . Q_C)
+"diff":                       loss_actor = mean((1 - sum(lam)) L_R + lam . Q_C)
+```
 
 >>> import torch
 >>> from torchrl_safe.objectives.off_policy import lagrangian_actor_loss

@@ -114,6 +114,11 @@ class OffPolicyParts:
         return int(self.cost_limit.numel())
 
 
+def _trainable(params) -> list[torch.Tensor]:
+    """The parameters of a loss's `*_network_params` (not its buffers, e.g. the action bounds)."""
+    return [p for p in params.values(True, True) if p.requires_grad]
+
+
 def build_off_policy_run(cfg: TrainConfig) -> OffPolicyParts:
     """Build the env, networks, loss, optimiser, updater, controller, window and replay buffer from `cfg`."""
     algorithm = get_algorithm(cfg.algo)
@@ -145,13 +150,15 @@ def build_off_policy_run(cfg: TrainConfig) -> OffPolicyParts:
                                         squash="gaussian" not in algorithm.tags,
                                         action_low=spec.space.low.reshape(-1, spec.shape[-1])[0].cpu(),
                                         action_high=spec.space.high.reshape(-1, spec.shape[-1])[0].cpu())
+        if cfg.device != "cpu":  # before the loss takes the parameters: the rollout actor shares them
+            for module in nets.modules().values():
+                module.to(cfg.device)
+            nets.action_spec = nets.action_spec.to(cfg.device)
         loss = algorithm.make_loss(cfg, nets, num_costs, episode_length)
         loss.make_value_estimator(gamma=cfg.gamma)
-        if cfg.device != "cpu":
-            loss.to(cfg.device)
-        groups = [{"params": list(loss.actor_network_params.values(True, True)), "lr": cfg.actor_lr}]
-        critics = [*loss.cost_qvalue_network_params.values(True, True)]
-        critics += [*reward_critic_params(loss).values(True, True)]
+        loss.to(cfg.device)  # the loss's own buffers and duals
+        groups = [{"params": _trainable(loss.actor_network_params), "lr": cfg.actor_lr}]
+        critics = [*_trainable(loss.cost_qvalue_network_params), *_trainable(reward_critic_params(loss))]
         groups.append({"params": critics, "lr": cfg.critic_lr})
         if getattr(loss, "log_alpha", None) is not None and loss.log_alpha.requires_grad:
             groups.append({"params": [loss.log_alpha], "lr": cfg.actor_lr})

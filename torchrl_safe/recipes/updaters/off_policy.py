@@ -52,7 +52,7 @@ class OffPolicyUpdater:
     def _set_clip_groups(self, loss):
         groups = {"actor": loss.actor_network_params, "cost_qvalue": loss.cost_qvalue_network_params}
         groups["qvalue"] = reward_critic_params(loss)
-        self._clip_groups = [list(p.values(True, True)) for p in groups.values()]
+        self._clip_groups = [[t for t in p.values(True, True) if t.requires_grad] for p in groups.values()]
 
     def update(self, sample, steps: int | None = None) -> dict[str, float]:
         """One update cycle: `steps` (default `update_iters`) gradient steps on `sample()`; the metrics summed."""
@@ -101,7 +101,7 @@ class CVPOUpdater(OffPolicyUpdater):
         self.mstep_optimizer = torch.optim.Adam([loss.mstep_dual], lr=mstep_dual_lr)
 
     def _set_clip_groups(self, loss):
-        self._clip_groups = [list(p.values(True, True)) for p in (
+        self._clip_groups = [[t for t in p.values(True, True) if t.requires_grad] for p in (
             loss.actor_network_params, loss.qvalue_network_params, loss.cost_qvalue_network_params)]
 
     def update(self, sample, steps: int | None = None) -> dict[str, float]:
