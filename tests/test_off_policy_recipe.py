@@ -7,7 +7,7 @@ from toy_tasks import register_toy_task
 from torchrl_safe.cli import main
 from torchrl_safe.recipes import TrainConfig
 from torchrl_safe.recipes.build import build_run
-from torchrl_safe.recipes.checkpoint import load_checkpoint
+from torchrl_safe.recipes.checkpoint import CheckpointError, load_checkpoint
 from torchrl_safe.recipes.config import config_from
 from torchrl_safe.recipes.off_policy import OffPolicyRun
 
@@ -51,6 +51,13 @@ def test_without_the_buffer_resume_starts_empty(tmp_path):
     resumed = OffPolicyRun.resume(tmp_path / "r", total_steps=160, progress=False)
     assert len(resumed.parts.buffer) == 0
     assert resumed.train()[-1]["env_steps"] == 160
+
+
+def test_resume_refuses_a_foreign_config(tmp_path):
+    OffPolicyRun(_cfg(total_steps=80), tmp_path / "r", progress=False).train()
+    _cfg(total_steps=80, seed=3).save(tmp_path / "r" / "config.json")
+    with pytest.raises(CheckpointError, match="seed"):
+        OffPolicyRun.resume(tmp_path / "r", progress=False)
 
 
 def test_config_checks_name_the_field():

@@ -232,6 +232,13 @@ class OffPolicyRun:
             cfg = TrainConfig.from_dict(state["config"])
         except (KeyError, TypeError, ValueError) as err:
             raise CheckpointError(f"{run_dir / CHECKPOINT} holds no valid config ({err}).") from None
+        on_disk = run_dir / "config.json"
+        if on_disk.is_file():
+            described = TrainConfig.load(on_disk).to_dict()
+            differ = sorted(k for k, v in cfg.to_dict().items() if k != "total_steps" and described.get(k) != v)
+            if differ:
+                raise CheckpointError(f"{run_dir / CHECKPOINT} does not belong to this run: config.json differs "
+                                      f"from it in {', '.join(differ)}.")
         conflicts = {k: (v, getattr(cfg, k)) for k, v in (expect or {}).items()
                      if k != "total_steps" and getattr(cfg, k) != v}
         if conflicts:
