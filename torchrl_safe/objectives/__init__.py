@@ -9,6 +9,10 @@
 - `NaturalGradientStep`, `conjugate_gradient`: the TRPO step (trust_region).
 - `CPOStep`, `cpo_direction`: Constrained Policy Optimization (cpo).
 
+- `SACLagLoss` / `TD3LagLoss` / `DDPGLagLoss`: the off-policy Lagrangian losses
+  (a cost Q-critic with target nets; off_policy).
+- `CVPOLoss`: Constrained Variational Policy Optimization (E-step dual, M-step with KL duals; cvpo).
+
 The multiplier controllers live in `torchrl_safe.lagrange`.
 """
 
@@ -17,8 +21,11 @@ from .cpo import CPO_CASES, CPOSolution, CPOStep, cpo_direction
 from .ppo_lag import ClipPPOLagLoss, ConstrainedPPOLoss
 from .trust_region import NaturalGradientStep, conjugate_gradient, independent_normal
 from .penalty import CELUPenaltyLoss, P3OLoss
+from .off_policy import DDPGLagLoss, SACLagLoss, TD3LagLoss
+from .cvpo import CVPOLoss
 
 __all__ = ["ConstrainedPPOLoss", "ClipPPOLagLoss", "CostValueEstimator", "make_cost_value_estimator"]
 __all__ += ["NaturalGradientStep", "conjugate_gradient", "independent_normal"]
 __all__ += ["CPO_CASES", "CPOSolution", "CPOStep", "cpo_direction"]
 __all__ += ["CELUPenaltyLoss", "P3OLoss"]
+__all__ += ["SACLagLoss", "TD3LagLoss", "DDPGLagLoss", "CVPOLoss"]
