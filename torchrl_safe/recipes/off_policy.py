@@ -17,15 +17,16 @@ replay buffer and a resumed run is bit-identical to the uninterrupted one; witho
 resumed run starts from an empty buffer (and, past `start_learning_steps`, updates once the
 buffer holds a minibatch): resume is then approximate.
 
->>> import tempfile
->>> from torchrl_safe.recipes import TrainConfig
->>> from torchrl_safe.recipes.off_policy import OffPolicyRun
->>> cfg = TrainConfig(algo="sac_lag", env="SafetySwimmerVelocity-v1", total_steps=200, steps_per_epoch=100,
-...                   update_every=20, update_iters=2, minibatch_size=32, start_learning_steps=40,
-...                   hidden_sizes=(16,), max_episode_steps=50, normalize_obs=False)
->>> history = OffPolicyRun(cfg, tempfile.mkdtemp(), progress=False).train()
->>> len(history), history[-1]["env_steps"], history[-1]["gradient_steps"]
-(2, 200, 16)
+Examples:
+    >>> import tempfile
+    >>> from torchrl_safe.recipes import TrainConfig
+    >>> from torchrl_safe.recipes.off_policy import OffPolicyRun
+    >>> cfg = TrainConfig(algo="sac_lag", env="SafetySwimmerVelocity-v1", total_steps=200, steps_per_epoch=100,
+    ...                   update_every=20, update_iters=2, minibatch_size=32, start_learning_steps=40,
+    ...                   hidden_sizes=(16,), max_episode_steps=50, normalize_obs=False)
+    >>> history = OffPolicyRun(cfg, tempfile.mkdtemp(), progress=False).train()
+    >>> len(history), history[-1]["env_steps"], history[-1]["gradient_steps"]
+    (2, 200, 16)
 """
 
 from __future__ import annotations
