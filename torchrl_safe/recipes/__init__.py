@@ -1,7 +1,7 @@
-"""Training recipes: the configuration, the algorithm table, the build step, the loop, checkpoints.
+"""Training recipes: the configuration, the algorithm table, the build step, the loops, checkpoints.
 
 `TrainConfig` and the algorithm table import only the standard library; the
-torch-side names (`OnPolicyRun`, `build_run`, `evaluate_policy`, ...) are
+torch-side names (`OnPolicyRun`, `OffPolicyRun`, `build_run`, `evaluate_policy`, ...) are
 imported on first use, so the command line answers `--help` at once.
 
 >>> from torchrl_safe.recipes import TrainConfig, ALGORITHMS
@@ -20,6 +20,7 @@ _LAZY = {
     "RunParts": "build",
     "build_run": "build",
     "OnPolicyRun": "loop",
+    "OffPolicyRun": "off_policy",
     "evaluate_policy": "evaluate",
     "evaluate_checkpoint": "evaluate",
 }
