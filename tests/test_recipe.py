@@ -149,3 +149,17 @@ def test_a_used_run_directory_is_refused_unless_overwritten(tmp_path, capsys):
     assert main(args + ["--overwrite"]) == 0
     rows = (tmp_path / "run" / "train" / "scalars" / "env_steps.csv").read_text().splitlines()
     assert len(rows) == 1, "the old run's logs are gone, not appended to"
+
+
+def test_the_build_sets_the_flush_denormal_mode():
+    from torchrl_safe.recipes.build import build_run
+
+    denormal = torch.tensor(1e-40)
+    try:
+        build_run(tiny(flush_denormal=False))
+        assert float(denormal * 1.0) != 0.0
+        build_run(tiny())  # the default
+        if torch.set_flush_denormal(True):  # where the CPU supports it
+            assert float(denormal * 1.0) == 0.0
+    finally:
+        torch.set_flush_denormal(False)

@@ -146,6 +146,7 @@ def build_run(cfg: TrainConfig) -> RunParts:
         raise ValueError(f"algo {cfg.algo!r} is off-policy: train it with torchrl_safe.recipes.off_policy.OffPolicyRun.")
     _check_machine(cfg)
     torch.set_num_threads(cfg.threads)
+    torch.set_flush_denormal(cfg.flush_denormal)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)

@@ -75,6 +75,11 @@ class TrainConfig:
     - `logger`: `csv`, `tensorboard` or `wandb`.
     - `eval_episodes`: deterministic evaluation episodes at the end (0 = none).
     - `threads`: torch intra-op threads (1: one core per run, so that runs can share a machine).
+    - `flush_denormal`: torch's flush-denormal mode for the run (`torch.set_flush_denormal`):
+      floats below 1.2e-38 become 0. Without it the critics' vanishing gradients (a cost critic
+      on a task whose cost is 0 for long) turn denormal and slow every matrix product: on
+      HalfCheetah the update grew from 3.2 to 13.7 s per 10k-step epoch over 4 epochs, against
+      2.8 to 3.4 s with it, for the same rewards.
     - `compile`: `torch.compile` the loss module's gradient step instead of taking the fused step.
     - `fused_update`: the PPO family's fused gradient step where it is the same math
       (`torchrl_safe.recipes.fused`; tested equal to the loss module's step).
@@ -161,6 +166,7 @@ class TrainConfig:
     logger: str = "csv"
     eval_episodes: int = 0
     threads: int = 1
+    flush_denormal: bool = True
     compile: bool = False
     fused_update: bool = True
     fast_rollout: bool = True

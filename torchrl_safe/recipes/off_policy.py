@@ -134,6 +134,7 @@ def build_off_policy_run(cfg: TrainConfig) -> OffPolicyParts:
         raise ValueError(f"replay_size ({cfg.replay_size}) is below minibatch_size ({cfg.minibatch_size}).")
     _check_machine(cfg)
     torch.set_num_threads(cfg.threads)
+    torch.set_flush_denormal(cfg.flush_denormal)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
