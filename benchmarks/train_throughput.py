@@ -6,8 +6,8 @@ observation normalisation). Prints env steps/s end to end with the breakdown
 (rollout steps/s, update seconds per epoch, gradient steps, ms per gradient step)
 beside OmniSafe's figures measured on this machine type (docs/anchors.md: 255
 env steps/s end to end, rollout 7.4 s and update 34 s per 10k-step epoch), as
-ratios. OmniSafe cannot be installed next to this stack (it pins gymnasium
-0.28.1 / MuJoCo 2.3.3), so its figures are the recorded anchors, not a rerun.
+ratios. OmniSafe pins gymnasium 0.28.1 / MuJoCo 2.3.3, so its figures here are the recorded
+anchors; `omnisafe_side_by_side.py` reruns it beside us in its own venv.
 
 Then, in the same process, where the time goes: one env step at each layer of
 the stack (bare gymnasium, our base env, the transformed env the collector
