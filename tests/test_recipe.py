@@ -154,12 +154,11 @@ def test_a_used_run_directory_is_refused_unless_overwritten(tmp_path, capsys):
 def test_the_build_sets_the_flush_denormal_mode():
     from torchrl_safe.recipes.build import build_run
 
-    denormal = torch.tensor(1e-40)
     try:
         build_run(tiny(flush_denormal=False))
-        assert float(denormal * 1.0) != 0.0
+        assert float(torch.tensor(1e-40) * 1.0) != 0.0  # kept (made after the mode is set)
         build_run(tiny())  # the default
         if torch.set_flush_denormal(True):  # where the CPU supports it
-            assert float(denormal * 1.0) == 0.0
+            assert float(torch.tensor(1e-40) * 1.0) == 0.0
     finally:
         torch.set_flush_denormal(False)
