@@ -12,7 +12,7 @@ from torchrl_safe.objectives import CELUPenaltyLoss
 from torchrl_safe.recipes import ALGORITHMS, PRESETS, OnPolicyRun, TrainConfig
 from torchrl_safe.recipes.checkpoint import load_checkpoint
 from torchrl_safe.cli.train import _configure_train, config_from_args
-from torchrl_safe.recipes.loop import CHECKPOINT
+from torchrl_safe.recipes.run import CHECKPOINT
 
 torch.set_num_threads(1)
 TOY = register_toy_task()

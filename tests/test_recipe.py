@@ -11,7 +11,7 @@ from torchrl_safe.cli import main
 from torchrl_safe.recipes import OnPolicyRun, TrainConfig
 from torchrl_safe.recipes.checkpoint import load_checkpoint
 from torchrl_safe.recipes.evaluate import evaluate_checkpoint
-from torchrl_safe.recipes.loop import CHECKPOINT
+from torchrl_safe.recipes.run import CHECKPOINT
 from torchrl_safe.record.plot import aggregate, read_scalars
 
 TOY = register_toy_task()

@@ -29,39 +29,26 @@ Examples:
 
 from __future__ import annotations
 
-import csv
 import math
-import shutil
-import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
-from torchrl.record.loggers import get_logger
 
 from ..envs.cost_spec import COST_KEY, EPISODE_COST_KEY, EPISODE_REWARD_KEY
 from ..record.progress import progress_bar
-from .build import RunParts, build_run, episode_seed
-from .checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from .config import TrainConfig
+from .build import build_run, episode_seed
+from .checkpoint import CheckpointError, rng_state, set_rng_state
 from .evaluate import evaluate_policy
 from .feedback import ConstraintFeedback
 from .rollout import EpochCollector, NonFiniteObservation
+from .run import CHECKPOINT, LOG_NAME, NonFiniteError, Run
 
 __all__ = ["OnPolicyRun", "NonFiniteError", "episode_statistics", "normalize_advantages", "CHECKPOINT",
            "LOG_NAME", "epoch_line"]
-
-CHECKPOINT = Path("checkpoints") / "last.pt"
-LOG_NAME = "train"
-
-
-class NonFiniteError(RuntimeError):
-    """Training went non-finite; the message names what and the epoch, and where the last good checkpoint is."""
-
 
 def episode_statistics(batch: TensorDictBase) -> dict[str, torch.Tensor]:
     """Rewards, costs and lengths of the episodes that end in `batch`."""
@@ -110,41 +97,7 @@ class _Ticking(TensorDictModuleBase):
         return self.policy(tensordict)
 
 
-def _truncate_csv_logs(scalars: Path, env_steps: int) -> None:
-    """Drop the CSV rows logged after `env_steps` (a run killed after its last checkpoint logged them)."""
-    if not scalars.is_dir():
-        return
-    for path in scalars.glob("*.csv"):
-        with open(path, newline="") as f:
-            rows = [r for r in csv.reader(f) if len(r) == 2 and int(float(r[0])) <= env_steps]
-        with open(path, "w", newline="") as f:
-            csv.writer(f).writerows(rows)
-
-
-def _claim_run_dir(run_dir: Path, overwrite: bool, clear: bool = True) -> None:
-    """Refuse (or, with `overwrite` and `clear`, clear) a directory that already holds a run."""
-    if run_dir.exists() and not run_dir.is_dir():
-        raise ValueError(f"the run directory {run_dir} is a file.")
-    for parent in run_dir.parents:
-        if parent.exists() and not parent.is_dir():
-            raise ValueError(f"the run directory {run_dir} is under a file ({parent}).")
-    held = [p for p in (run_dir / "config.json", run_dir / CHECKPOINT.parent, run_dir / LOG_NAME,
-                        run_dir / "curves.png") if p.exists()]
-    if not held:
-        return
-    if not overwrite:
-        raise FileExistsError(
-            f"{run_dir} already holds a run ({', '.join(p.name for p in held)}): resume it (--resume), "
-            "start it afresh (--overwrite), or choose another directory."
-        )
-    for path in held if clear else ():
-        if path.is_dir():
-            shutil.rmtree(path)
-        else:
-            path.unlink()
-
-
-class OnPolicyRun:
+class OnPolicyRun(Run):
     """One training run: the built parts, the run directory, the logger and the checkpoints.
 
     Args:
@@ -159,67 +112,8 @@ class OnPolicyRun:
     created. Continue a run with `OnPolicyRun.resume`.
     """
 
-    def __init__(self, cfg: TrainConfig, run_dir: str | Path, progress: bool = True, overwrite: bool = False,
-                 _state: dict[str, Any] | None = None):
-        self.run_dir = Path(run_dir)
-        if _state is None:
-            _claim_run_dir(self.run_dir, overwrite, clear=False)  # refused before anything is built
-        self.parts: RunParts = build_run(cfg)
-        if _state is None:
-            _claim_run_dir(self.run_dir, overwrite)  # cleared only once the new run could be built
-        self.cfg = cfg
-        self.progress = progress
-        self.epoch = 0
-        self.env_steps = 0
-        self.history: list[dict[str, float]] = []
-        self._rng_to_restore = None
-        if _state is not None:
-            self._load_state_dict(_state)
-            _truncate_csv_logs(self.run_dir / LOG_NAME / "scalars", self.env_steps)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        cfg.save(self.run_dir / "config.json")
-        self.logger = get_logger(cfg.logger, logger_name=str(self.run_dir), experiment_name=LOG_NAME)
+    _build = staticmethod(build_run)
 
-    @classmethod
-    def resume(cls, run_dir: str | Path, total_steps: int | None = None, progress: bool = True,
-               expect: dict[str, Any] | None = None) -> "OnPolicyRun":
-        """Continue the run in `run_dir` from `checkpoints/last.pt`, exactly where it stopped.
-
-        Args:
-            run_dir: a run directory.
-            total_steps: extend (or keep) the run's budget; it may not drop below the steps done.
-            progress: as for the constructor.
-            expect: config fields the caller expects the run to have (e.g. the flags of
-                `train --resume`); any that differ from the run's are refused, naming them.
-        """
-        run_dir = Path(run_dir)
-        state = load_checkpoint(run_dir / CHECKPOINT)
-        try:
-            cfg = TrainConfig.from_dict(state["config"])
-        except (KeyError, TypeError, ValueError) as err:
-            raise CheckpointError(f"{run_dir / CHECKPOINT} holds no valid config ({err}).") from None
-        on_disk = run_dir / "config.json"
-        if on_disk.is_file():
-            described = TrainConfig.load(on_disk).to_dict()
-            differ = sorted(k for k, v in cfg.to_dict().items() if k != "total_steps" and described.get(k) != v)
-            if differ:
-                raise CheckpointError(
-                    f"{run_dir / CHECKPOINT} does not belong to this run: it was written by a {cfg.algo} run on "
-                    f"{cfg.env}, but config.json describes a {described['algo']} run on {described['env']} "
-                    f"(they differ in {', '.join(differ)})."
-                )
-        conflicts = {k: (v, getattr(cfg, k)) for k, v in (expect or {}).items()
-                     if k != "total_steps" and getattr(cfg, k) != v}
-        if conflicts:
-            said = ", ".join(f"{k}={v!r} (the run has {have!r})" for k, (v, have) in conflicts.items())
-            raise ValueError(f"--resume continues the run as configured; these differ from it: {said}. "
-                             "Start a new run (another --out, or --overwrite) to change them.")
-        if total_steps is not None and total_steps != cfg.total_steps:
-            if total_steps < state["env_steps"]:
-                raise ValueError(f"total_steps ({total_steps}) is below the steps the run has done "
-                                 f"({state['env_steps']}).")
-            cfg = TrainConfig.from_dict({**cfg.to_dict(), "total_steps": total_steps})
-        return cls(cfg, run_dir, progress=progress, _state=state)
 
     @property
     def num_epochs(self) -> int:
@@ -261,11 +155,6 @@ class OnPolicyRun:
         except (KeyError, RuntimeError, TypeError, ValueError) as err:
             raise CheckpointError(f"the checkpoint does not fit a {self.parts.label} run "
                                   f"({type(err).__name__}: {str(err).splitlines()[0][:200]}).") from None
-
-    def save(self) -> Path:
-        path = self.run_dir / CHECKPOINT
-        save_checkpoint(path, self.state_dict())
-        return path
 
     # -- the loop ------------------------------------------------------------------------
     def train(self) -> list[dict[str, float]]:
@@ -361,12 +250,6 @@ class OnPolicyRun:
                            episode_length=float(stats["length"].mean()))
         return metrics
 
-    def _stop(self, what: str, epoch: int) -> None:
-        last = self.run_dir / CHECKPOINT
-        kept = f"the last good checkpoint is {last} (epoch {self.epoch})" if last.is_file() else \
-            "no checkpoint was written before it"
-        raise NonFiniteError(f"epoch {epoch}: {what}; training stopped, {kept}.")
-
     def _check_finite_data(self, batch: TensorDictBase, epoch: int) -> None:
         for key in ("observation", ("next", "observation"), ("next", "reward"), ("next", COST_KEY)):
             value = batch.get(key, None)
@@ -383,10 +266,3 @@ class OnPolicyRun:
             for pname, param in module.named_parameters():
                 if not bool(torch.isfinite(param).all()):
                     self._stop(f"non-finite parameter {net}.{pname} after the update (a non-finite gradient)", epoch)
-
-    def _log(self, metrics: dict[str, float]) -> None:
-        self.history.append(dict(metrics))
-        for name, value in metrics.items():
-            if isinstance(value, (int, float)) and math.isfinite(value):
-                self.logger.log_scalar(name, float(value), step=self.env_steps)
-        sys.stdout.flush()

@@ -33,10 +33,8 @@ from __future__ import annotations
 
 import math
 import random
-import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -46,16 +44,16 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, MultiStep, ReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.record.loggers import get_logger
 
 from ..envs.cost_spec import COST_KEY
 from ..lagrange import EpisodeCostWindow
 from .algorithms.off_policy import is_off_policy
 from .build import _check_machine, episode_seed, make_controller, make_training_env
-from .checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from .checkpoint import CheckpointError, rng_state, set_rng_state
 from .config import TrainConfig
 from .feedback import ConstraintFeedback
-from .loop import CHECKPOINT, LOG_NAME, NonFiniteError, _claim_run_dir, _truncate_csv_logs, episode_statistics
+from .loop import episode_statistics
+from .run import Run
 from .off_policy_models import OffPolicyNetworks, make_off_policy_networks
 from .registry import get_algorithm
 from .updaters.off_policy import OffPolicyUpdater, reward_critic_params
@@ -195,7 +193,7 @@ def off_policy_epoch_line(metrics: dict[str, Any], num_epochs: int) -> str:
             f"steps/s {metrics['env_steps_per_s']:.0f}")
 
 
-class OffPolicyRun:
+class OffPolicyRun(Run):
     """One off-policy training run (see the module docstring); the interface of `OnPolicyRun`.
 
     Args:
@@ -205,53 +203,7 @@ class OffPolicyRun:
         overwrite: start afresh in a `run_dir` that holds a run.
     """
 
-    def __init__(self, cfg: TrainConfig, run_dir: str | Path, progress: bool = True, overwrite: bool = False,
-                 _state: dict[str, Any] | None = None):
-        self.run_dir = Path(run_dir)
-        if _state is None:
-            _claim_run_dir(self.run_dir, overwrite)
-        self.parts = build_off_policy_run(cfg)
-        self.cfg = cfg
-        self.progress = progress
-        self.epoch = 0
-        self.env_steps = 0
-        self.history: list[dict[str, float]] = []
-        self._rng_to_restore = None
-        if _state is not None:
-            self._load_state_dict(_state)
-            _truncate_csv_logs(self.run_dir / LOG_NAME / "scalars", self.env_steps)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        cfg.save(self.run_dir / "config.json")
-        self.logger = get_logger(cfg.logger, logger_name=str(self.run_dir), experiment_name=LOG_NAME)
-
-    @classmethod
-    def resume(cls, run_dir: str | Path, total_steps: int | None = None, progress: bool = True,
-               expect: dict[str, Any] | None = None) -> "OffPolicyRun":
-        """Continue the run in `run_dir` from `checkpoints/last.pt` (exactly with `save_buffer`)."""
-        run_dir = Path(run_dir)
-        state = load_checkpoint(run_dir / CHECKPOINT)
-        try:
-            cfg = TrainConfig.from_dict(state["config"])
-        except (KeyError, TypeError, ValueError) as err:
-            raise CheckpointError(f"{run_dir / CHECKPOINT} holds no valid config ({err}).") from None
-        on_disk = run_dir / "config.json"
-        if on_disk.is_file():
-            described = TrainConfig.load(on_disk).to_dict()
-            differ = sorted(k for k, v in cfg.to_dict().items() if k != "total_steps" and described.get(k) != v)
-            if differ:
-                raise CheckpointError(f"{run_dir / CHECKPOINT} does not belong to this run: config.json differs "
-                                      f"from it in {', '.join(differ)}.")
-        conflicts = {k: (v, getattr(cfg, k)) for k, v in (expect or {}).items()
-                     if k != "total_steps" and getattr(cfg, k) != v}
-        if conflicts:
-            said = ", ".join(f"{k}={v!r} (the run has {have!r})" for k, (v, have) in conflicts.items())
-            raise ValueError(f"--resume continues the run as configured; these differ from it: {said}.")
-        if total_steps is not None and total_steps != cfg.total_steps:
-            if total_steps < state["env_steps"]:
-                raise ValueError(f"total_steps ({total_steps}) is below the steps the run has done "
-                                 f"({state['env_steps']}).")
-            cfg = TrainConfig.from_dict({**cfg.to_dict(), "total_steps": total_steps})
-        return cls(cfg, run_dir, progress=progress, _state=state)
+    _build = staticmethod(build_off_policy_run)
 
     @property
     def num_epochs(self) -> int:
@@ -299,11 +251,6 @@ class OffPolicyRun:
         except (KeyError, RuntimeError, TypeError, ValueError) as err:
             raise CheckpointError(f"the checkpoint does not fit a {p.label} run "
                                   f"({type(err).__name__}: {str(err).splitlines()[0][:200]}).") from None
-
-    def save(self) -> Path:
-        path = self.run_dir / CHECKPOINT
-        save_checkpoint(path, self.state_dict())
-        return path
 
     # -- the loop ------------------------------------------------------------------------
     def train(self) -> list[dict[str, float]]:
@@ -384,12 +331,6 @@ class OffPolicyRun:
                            episode_length=float(lengths.mean()))
         return metrics
 
-    def _stop(self, what: str, epoch: int) -> None:
-        last = self.run_dir / CHECKPOINT
-        kept = f"the last good checkpoint is {last} (epoch {self.epoch})" if last.is_file() else \
-            "no checkpoint was written before it"
-        raise NonFiniteError(f"epoch {epoch}: {what}; training stopped, {kept}.")
-
     def _check_finite(self, batch: TensorDictBase, epoch: int) -> None:
         for key in ("observation", ("next", "observation"), ("next", "reward"), ("next", COST_KEY)):
             if not bool(torch.isfinite(batch.get(key)).all()):
@@ -403,10 +344,3 @@ class OffPolicyRun:
         for name, param in self.parts.loss.named_parameters():
             if not bool(torch.isfinite(param).all()):
                 self._stop(f"non-finite parameter {name} after the update", epoch)
-
-    def _log(self, metrics: dict[str, float]) -> None:
-        self.history.append(dict(metrics))
-        for name, value in metrics.items():
-            if isinstance(value, (int, float)) and math.isfinite(value):
-                self.logger.log_scalar(name, float(value), step=self.env_steps)
-        sys.stdout.flush()
