@@ -35,7 +35,7 @@ from .config import TrainConfig
 from .models import GaussianPolicy, Networks, make_networks
 from .registry import get_algorithm
 
-__all__ = ["RunParts", "build_run", "make_training_env", "make_controller", "episode_seed"]
+__all__ = ["RunParts", "build_run", "prepare_process", "make_training_env", "make_controller", "episode_seed"]
 
 
 @dataclass
@@ -139,17 +139,23 @@ def _check_machine(cfg: TrainConfig) -> None:
         raise ValueError(f"device {cfg.device} is not available on this machine.")
 
 
-def build_run(cfg: TrainConfig) -> RunParts:
-    """Build every part of a run from `cfg` (see the module docstring); seeds torch, numpy and Python."""
-    algorithm = get_algorithm(cfg.algo)
-    if "off_policy" in algorithm.tags:
-        raise ValueError(f"algo {cfg.algo!r} is off-policy: train it with torchrl_safe.recipes.off_policy.OffPolicyRun.")
+def prepare_process(cfg: TrainConfig) -> None:
+    """What a run sets for its process: the machine checked (logger package, device), torch's
+    threads and flush-denormal mode, and the seeds of torch, numpy and Python."""
     _check_machine(cfg)
     torch.set_num_threads(cfg.threads)
     torch.set_flush_denormal(cfg.flush_denormal)
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     random.seed(cfg.seed)
+
+
+def build_run(cfg: TrainConfig) -> RunParts:
+    """Build every part of a run from `cfg` (see the module docstring); seeds torch, numpy and Python."""
+    algorithm = get_algorithm(cfg.algo)
+    if "off_policy" in algorithm.tags:
+        raise ValueError(f"algo {cfg.algo!r} is off-policy: train it with torchrl_safe.recipes.off_policy.OffPolicyRun.")
+    prepare_process(cfg)
     env = make_training_env(cfg, algorithm)
     try:
         obs_dim = env.observation_spec["observation"].shape[-1]

@@ -114,7 +114,6 @@ class OnPolicyRun(Run):
 
     _build = staticmethod(build_run)
 
-
     @property
     def num_epochs(self) -> int:
         return self.parts.num_epochs

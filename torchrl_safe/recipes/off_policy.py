@@ -32,12 +32,10 @@ Examples:
 from __future__ import annotations
 
 import math
-import random
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -48,7 +46,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from ..envs.cost_spec import COST_KEY
 from ..lagrange import EpisodeCostWindow
 from .algorithms.off_policy import is_off_policy
-from .build import _check_machine, episode_seed, make_controller, make_training_env
+from .build import episode_seed, make_controller, make_training_env, prepare_process
 from .checkpoint import CheckpointError, rng_state, set_rng_state
 from .config import TrainConfig
 from .feedback import ConstraintFeedback
@@ -130,12 +128,7 @@ def build_off_policy_run(cfg: TrainConfig) -> OffPolicyParts:
                          "each update cycle follows one step of every sub-env.")
     if cfg.replay_size < cfg.minibatch_size:
         raise ValueError(f"replay_size ({cfg.replay_size}) is below minibatch_size ({cfg.minibatch_size}).")
-    _check_machine(cfg)
-    torch.set_num_threads(cfg.threads)
-    torch.set_flush_denormal(cfg.flush_denormal)
-    torch.manual_seed(cfg.seed)
-    np.random.seed(cfg.seed)
-    random.seed(cfg.seed)
+    prepare_process(cfg)
     env = make_training_env(cfg, algorithm)
     episode_length = env.base_env.max_episode_steps
     if "fixed_horizon" in algorithm.tags and not isinstance(episode_length, int):
