@@ -81,8 +81,8 @@ class TrainConfig:
       HalfCheetah the update grew from 3.2 to 13.7 s per 10k-step epoch over 4 epochs, against
       2.8 to 3.4 s with it, for the same rewards.
     - `compile`: `torch.compile` the loss module's gradient step instead of taking the fused step.
-    - `fused_update`: the PPO family's fused gradient step where it is the same math
-      (`torchrl_safe.recipes.fused`; tested equal to the loss module's step).
+    - `fused_update`: the PPO family's fused gradient step, and SAC's plain-tensor one, where
+      each is the same math (`torchrl_safe.recipes.fused`; tested equal to the loss module's step).
     - `fast_rollout`: collect with `EpochCollector` (the same data as TorchRL's `Collector`,
       without its per-step machinery) where it applies: `make_env`'s own transforms and the
       recipes' policy, on the CPU; other stacks (Sauté) take the `Collector`.

@@ -72,10 +72,14 @@ def _make_cvpo_updater(cfg, nets, loss, optimizer):
 
 
 def _make_updater(cfg, nets, loss, optimizer):
+    """`OffPolicyUpdater`; for SAC its plain-tensor step (`FusedSACUpdater`) where it is the same math."""
+    from ..fused import FusedSACUpdater
     from ..updaters.off_policy import OffPolicyUpdater
 
-    return OffPolicyUpdater(loss, optimizer, nets, update_iters=cfg.update_iters, policy_delay=cfg.policy_delay,
-                            polyak=cfg.polyak, max_grad_norm=cfg.max_grad_norm)
+    kwargs = dict(update_iters=cfg.update_iters, policy_delay=cfg.policy_delay, polyak=cfg.polyak,
+                  max_grad_norm=cfg.max_grad_norm)
+    fused = FusedSACUpdater.build(loss, optimizer, nets, **kwargs) if cfg.fused_update else None
+    return fused or OffPolicyUpdater(loss, optimizer, nets, **kwargs)
 
 
 def _algo(name: str, kind: str, multiplier: str, description: str) -> Algorithm:

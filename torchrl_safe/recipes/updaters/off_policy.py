@@ -62,8 +62,12 @@ class OffPolicyUpdater:
                 sums[k] = sums.get(k, 0.0) + v
         return sums
 
+    def losses(self, sample: TensorDictBase) -> dict[str, torch.Tensor]:
+        """The loss module's outputs on `sample` (`loss_*` terms and metrics)."""
+        return dict(self.loss(sample).items())
+
     def step(self, sample: TensorDictBase) -> dict[str, float]:
-        out = self.loss(sample)
+        out = self.losses(sample)
         actor_step = (self.gradient_steps + 1) % self.policy_delay == 0
         total = sum(v for k, v in out.items() if k.startswith("loss_") and (actor_step or k not in
                                                                            ("loss_actor", "loss_alpha")))
