@@ -105,65 +105,74 @@ class EpochCollector:
 
     @torch.no_grad()
     def collect(self) -> TensorDict:
-        """One epoch: reset every sub-env, then `frames_per_batch` steps; the Collector's TensorDict."""
+        """One epoch: reset every sub-env, then `frames_per_batch` steps; the Collector's TensorDict.
+
+        The bookkeeping runs on numpy arrays (a numpy operation on these few numbers costs a
+        fraction of a torch one); the buffers become the TensorDict's tensors without a copy.
+        """
         base, norm, shape = self.base, self.norm, self.base.batch_size
         n, steps = base.num_envs, self.steps
         carrier = self.env.reset()
         obs = carrier.get("observation")
-        step_count = carrier.get("step_count")
-        ep_reward, ep_cost = carrier.get(EPISODE_REWARD_KEY), carrier.get(EPISODE_COST_KEY)
+        step_count, ep_reward, ep_cost = (carrier.get(k).numpy() for k in ("step_count", EPISODE_REWARD_KEY,
+                                                                           EPISODE_COST_KEY))
         act_dim, num_costs = base.action_spec.shape[-1], ep_cost.shape[-1]
         widths = {"observation": obs.shape[-1], "step_count": 1, EPISODE_REWARD_KEY: 1, EPISODE_COST_KEY: num_costs,
                   "action": act_dim, "loc": act_dim, "scale": act_dim, "reward": 1, COST_KEY: num_costs,
                   "done": 1, "terminated": 1, "truncated": 1}
-        dtypes = {"step_count": torch.int64, "done": torch.bool, "terminated": torch.bool, "truncated": torch.bool}
+        dtypes = {"step_count": np.int64, "done": np.bool_, "terminated": np.bool_, "truncated": np.bool_}
         lead = (steps, *shape)  # time-major while stepping; transposed to TorchRL's [N, T] at the end
 
         def buffer(key):
-            return torch.empty((*lead, widths[key]), dtype=dtypes.get(key, torch.float32))
+            return np.empty((*lead, widths[key]), dtype=dtypes.get(key, np.float32))
 
         root = {k: buffer(k) for k in _ROOT if k != "action_log_prob"}
-        root["action_log_prob"] = torch.empty(lead)
+        root["action_log_prob"] = np.empty(lead, dtype=np.float32)
         nxt = {k: buffer(k) for k in _NEXT}
         # the buffers by name once: per step, one indexed copy each
         r_obs, r_count, r_rew, r_cost, r_act, r_loc, r_scale, r_logp = (root[k] for k in _ROOT)
         n_obs, n_count, n_rew, n_cost, n_reward, n_c, n_done, n_term, n_trunc = (nxt[k] for k in _NEXT)
         obs_shape, one, costs = (*shape, -1), (*shape, 1), (*shape, num_costs)
+        obs_np = obs.numpy()
         tick = max(1, steps // 50)
         with set_exploration_type(ExplorationType.RANDOM):
             for t in range(steps):
                 loc, scale, action, log_prob = self.policy.act(obs)
-                r_obs[t], r_count[t], r_rew[t], r_cost[t] = obs, step_count, ep_reward, ep_cost
-                r_act[t], r_loc[t], r_scale[t], r_logp[t] = action, loc, scale, log_prob
-                raw, reward, cost, terminated, truncated = base.step_arrays(action.numpy().reshape(n, -1))
+                action = action.numpy()
+                r_obs[t], r_count[t], r_rew[t], r_cost[t] = obs_np, step_count, ep_reward, ep_cost
+                r_act[t], r_loc[t], r_scale[t], r_logp[t] = action, loc.numpy(), scale.numpy(), log_prob.numpy()
+                raw, reward, cost, terminated, truncated = base.step_arrays(action.reshape(n, -1))
                 if not np.isfinite(raw).all():
                     bad = int(np.flatnonzero(~np.isfinite(raw).all(-1))[0])
                     raise NonFiniteObservation(f"non-finite observation from sub-env {bad} at step {t + 1} of the epoch")
-                next_obs = torch.from_numpy(raw.copy()).reshape(obs_shape)
-                if norm is not None:
-                    next_obs = norm._apply_transform(next_obs)
-                reward = torch.from_numpy(reward.astype(np.float32)).reshape(one)
-                cost = torch.from_numpy(cost.astype(np.float32)).reshape(costs)
-                terminated = torch.from_numpy(terminated).reshape(one)
-                truncated = torch.from_numpy(truncated).reshape(one)
+                obs_np = raw.reshape(obs_shape)
+                obs_np = norm.transform_array(obs_np) if norm is not None else obs_np.copy()
+                reward = reward.astype(np.float32).reshape(one)
+                cost = cost.astype(np.float32).reshape(costs)
+                terminated, truncated = terminated.reshape(one), truncated.reshape(one)
                 done = terminated | truncated
                 step_count, ep_reward, ep_cost = step_count + 1, ep_reward + reward, ep_cost + cost
-                n_obs[t], n_count[t], n_rew[t], n_cost[t] = next_obs, step_count, ep_reward, ep_cost
+                n_obs[t], n_count[t], n_rew[t], n_cost[t] = obs_np, step_count, ep_reward, ep_cost
                 n_reward[t], n_c[t], n_done[t], n_term[t], n_trunc[t] = reward, cost, done, terminated, truncated
-                obs = next_obs
-                if bool(done.any()):  # the env's own partial reset, as step_and_maybe_reset does
+                obs = torch.from_numpy(obs_np)
+                if done.any():  # the env's own partial reset, as step_and_maybe_reset does
                     carrier = self.env.reset(TensorDict(
-                        {"observation": obs, "step_count": step_count, EPISODE_REWARD_KEY: ep_reward,
-                         EPISODE_COST_KEY: ep_cost, "done": done, "terminated": terminated, "truncated": truncated,
-                         "_reset": done}, batch_size=shape))
-                    obs, step_count = carrier.get("observation"), carrier.get("step_count")
-                    ep_reward, ep_cost = carrier.get(EPISODE_REWARD_KEY), carrier.get(EPISODE_COST_KEY)
+                        {"observation": obs, "step_count": torch.from_numpy(step_count),
+                         EPISODE_REWARD_KEY: torch.from_numpy(ep_reward), EPISODE_COST_KEY: torch.from_numpy(ep_cost),
+                         "done": torch.from_numpy(done), "terminated": torch.from_numpy(terminated),
+                         "truncated": torch.from_numpy(truncated), "_reset": torch.from_numpy(done)},
+                        batch_size=shape))
+                    obs = carrier.get("observation")
+                    obs_np = obs.numpy()
+                    step_count, ep_reward, ep_cost = (carrier.get(k).numpy() for k in (
+                        "step_count", EPISODE_REWARD_KEY, EPISODE_COST_KEY))
                 if self.progress is not None and (t + 1) % tick == 0:
                     self.progress(tick * n)
         if self.progress is not None and steps % tick:
             self.progress((steps % tick) * n)
         flags = torch.zeros((*lead, 1), dtype=torch.bool)
-        data = {**root, "done": flags, "terminated": flags.clone(), "truncated": flags.clone(), "next": nxt}
+        data = {**{k: torch.from_numpy(v) for k, v in root.items()}, "done": flags, "terminated": flags.clone(),
+                "truncated": flags.clone(), "next": {k: torch.from_numpy(v) for k, v in nxt.items()}}
         out = TensorDict(data, batch_size=lead)
         if shape:  # [T, N] -> [N, T]
             out = out.transpose(0, 1).contiguous()

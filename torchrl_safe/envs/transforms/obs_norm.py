@@ -19,6 +19,7 @@ True
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -69,41 +70,91 @@ class RunningObservationNorm(Transform):
         return var.sqrt() + self.eps
 
     def _update(self, x: torch.Tensor) -> None:
+        if self._on_cpu():
+            self.update_array(x.detach().numpy())
+            return
         flat = x.reshape(-1, x.shape[-1]).to(torch.float64)
-        n = flat.shape[0]
-        if n == 0:
+        if flat.shape[0] == 0:
             return
-        buffers = self._buffers  # read once: a module attribute lookup costs more than these small ops
-        if buffers["loc"].numel() != flat.shape[-1]:
-            if buffers["count"] > 0:
-                raise ValueError(
-                    f"RunningObservationNorm: observation size changed from {buffers['loc'].numel()} to {flat.shape[-1]}."
-                )
-            self.loc = torch.zeros(flat.shape[-1], dtype=torch.float64, device=flat.device)
-            self.m2 = torch.zeros_like(self.loc)
+        self._size_to(flat.shape[-1], flat.device)
+        buffers = self._buffers
         loc, m2, count = buffers["loc"], buffers["m2"], buffers["count"]
-        if n == 1:  # Welford's update, the common case of an unbatched env
-            x = flat[0]
-            count.add_(1.0)
-            delta = x - loc
-            loc.add_(delta / count)
-            m2.addcmul_(delta, x - loc)
-            return
-        # Chan et al.'s parallel combination
-        total = count + n
+        total, n = count + flat.shape[0], flat.shape[0]  # Chan et al.'s parallel combination
         mean = flat.mean(0)
         delta = mean - loc
         loc.add_(delta * (n / total))
         m2.add_(((flat - mean) ** 2).sum(0) + delta**2 * (count * n / total))
         count.copy_(total)
 
+    def _on_cpu(self) -> bool:
+        return self._buffers["m2"].device.type == "cpu"
+
+    def _size_to(self, features: int, device) -> None:
+        """Statistics of `features` entries (sized on the first data seen); a later size change is refused."""
+        if self._buffers["loc"].numel() == features:
+            return
+        if self._buffers["count"] > 0:
+            raise ValueError(f"RunningObservationNorm: observation size changed from "
+                             f"{self._buffers['loc'].numel()} to {features}.")
+        self.loc = torch.zeros(features, dtype=torch.float64, device=device)
+        self.m2 = torch.zeros_like(self.loc)
+
+    def update_array(self, x: np.ndarray) -> None:
+        """Add the observations `x` (`[..., F]`, a numpy array) to the statistics (CPU buffers).
+
+        The buffers are updated in place through numpy views: a handful of numpy operations
+        per step where torch's would each cost several microseconds more on these small vectors.
+        """
+        flat = x.reshape(-1, x.shape[-1]).astype(np.float64)
+        n = flat.shape[0]
+        if n == 0:
+            return
+        self._size_to(flat.shape[-1], "cpu")
+        buffers = self._buffers
+        loc, m2, count = buffers["loc"].numpy(), buffers["m2"].numpy(), buffers["count"].numpy()
+        if n == 1:  # Welford's update, the common case of an unbatched env
+            x = flat[0]
+            np.add(count, 1.0, out=count)
+            delta = x - loc
+            loc += delta / count
+            m2 += delta * (x - loc)
+            return
+        total = count + n  # Chan et al.'s parallel combination
+        mean = flat.mean(0)
+        delta = mean - loc
+        loc += delta * (n / total)
+        m2 += ((flat - mean) ** 2).sum(0) + delta**2 * (count * n / total)
+        count[...] = total
+
+    def normalise_array(self, obs: np.ndarray) -> np.ndarray:
+        """`obs` (a numpy array) normalised by the current statistics (CPU buffers), as float32; not updated."""
+        buffers = self._buffers
+        count = float(buffers["count"])
+        if count == 0:
+            return obs.copy()
+        scale = np.sqrt(buffers["m2"].numpy() / max(count, 1.0)) + self.eps
+        out = ((obs - buffers["loc"].numpy()) / scale).astype(obs.dtype)
+        if self.clip is not None:
+            np.clip(out, -self.clip, self.clip, out=out)
+        return out
+
+    def transform_array(self, obs: np.ndarray) -> np.ndarray:
+        """What `_apply_transform` does, on a numpy array (CPU buffers): update unless frozen, then normalise."""
+        if not self._buffers["frozen"].item():
+            self.update_array(obs)
+        return self.normalise_array(obs)
+
     def _apply_transform(self, obs: torch.Tensor) -> torch.Tensor:
+        if self._on_cpu():
+            return torch.from_numpy(self.transform_array(obs.detach().numpy()))
         if not self._buffers["frozen"].item():
             self._update(obs)
             return self._normalise(obs, seen=True)
         return self._normalise(obs)
 
     def _normalise(self, obs: torch.Tensor, seen: bool = False) -> torch.Tensor:
+        if self._on_cpu():
+            return torch.from_numpy(self.normalise_array(obs.detach().numpy()))
         buffers = self._buffers
         count = buffers["count"]
         if not seen and count == 0:
