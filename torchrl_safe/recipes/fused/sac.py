@@ -202,12 +202,14 @@ class FusedSACUpdater(OffPolicyUpdater):
             cost_target = cost + loss.cost_value_estimator.gamma * not_terminated.expand(-1, m) * next_cost
         pred = self._q(loss.qvalue_network_params, obs, action)
         loss_qvalue = (pred - target.expand_as(pred)).pow(2).sum(0).mean()
-        loc, scale = self._loc_scale(obs)
-        new_action, log_prob = self._sample(loc, scale, eps[1])
-        min_q = self._q(loss.qvalue_network_params, obs, new_action, detach=True).min(0)[0]
-        cost_q = self._cost_q(loss.cost_qvalue_network_params, obs, new_action, detach=True)
-        loss_actor = lagrangian_actor_loss(alpha * log_prob - min_q, cost_q, loss.lagrange_multiplier,
-                                           loss.penalty_normalization).mean()
+        # the actor's terms are logged every step but enter the backward pass every policy_delay-th
+        with torch.set_grad_enabled((self.gradient_steps + 1) % self.policy_delay == 0):
+            loc, scale = self._loc_scale(obs)
+            new_action, log_prob = self._sample(loc, scale, eps[1])
+            min_q = self._q(loss.qvalue_network_params, obs, new_action, detach=True).min(0)[0]
+            cost_q = self._cost_q(loss.cost_qvalue_network_params, obs, new_action, detach=True)
+            loss_actor = lagrangian_actor_loss(alpha * log_prob - min_q, cost_q, loss.lagrange_multiplier,
+                                               loss.penalty_normalization).mean()
         log_prob = log_prob.detach()
         if loss.target_entropy is not None:
             loss_alpha = (-loss.log_alpha * (log_prob + loss.target_entropy)).mean()
