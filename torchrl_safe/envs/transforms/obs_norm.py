@@ -4,9 +4,10 @@ The statistics are shared by every sub-env of a batched env (as OmniSafe's
 normaliser is), updated at every step and reset with the samples seen, and live
 in buffers: ``state_dict`` checkpoints them and `freeze` stops the updates
 for evaluation. It does what ``VecNormV2(reduce_batch_dims=True, decay=1)``
-does for one key, with a handful of tensor operations per step instead of
-several TensorDict passes (about 1 ms per env step less on a velocity task; see
-``benchmarks/train_throughput.py``).
+does for one key, with a handful of operations per step instead of several
+TensorDict passes (about 1 ms per env step less on a velocity task; see
+``benchmarks/train_throughput.py``). On the CPU those operations are numpy's, on
+views of the buffers (`update_array`, `normalise_array`).
 
 >>> import torch
 >>> from torchrl.envs import TransformedEnv

@@ -1,4 +1,4 @@
-"""The fused PPO update: the actor and both critics packed into one batched MLP with a written-out backward pass.
+"""Fused gradient steps: PPO's packed into one batched MLP with a written-out backward pass, SAC's on plain tensors.
 
 - `PackedMLPs`: several MLPs over one input as one batched network, parameters in one buffer;
 - `PackedAdam`: the clipped Adam step of a `torch.optim.Adam` on that buffer;
