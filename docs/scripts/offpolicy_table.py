@@ -46,8 +46,9 @@ def main() -> None:
     for run in args.runs:
         r = row(run, args.last)
         grads = f"{r['gradient_steps']:,}" if r["gradient_steps"] is not None else "-"
+        ev = {k: "-" if r[k] != r[k] else f"{r[k]:.1f}" for k in ("eval_reward", "eval_cost")}  # NaN: no eval
         print(f"| `{r['algo']}` | {r['env']} | {r['env_steps']:,} | {r['reward']:.1f} | {r['cost']:.1f} "
-              f"| {r['eval_reward']:.1f} | {r['eval_cost']:.1f} | {grads} |")
+              f"| {ev['eval_reward']} | {ev['eval_cost']} | {grads} |")
 
 
 if __name__ == "__main__":
