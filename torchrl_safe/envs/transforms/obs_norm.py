@@ -128,7 +128,7 @@ class RunningObservationNorm(Transform):
         count[...] = total
 
     def normalise_array(self, obs: np.ndarray) -> np.ndarray:
-        """`obs` (a numpy array) normalised by the current statistics (CPU buffers), as float32; not updated."""
+        """`obs` (a numpy array) normalised by the current statistics (CPU buffers), in its dtype; not updated."""
         buffers = self._buffers
         count = float(buffers["count"])
         if count == 0:
