@@ -123,3 +123,10 @@ def test_a_recipe_run_takes_the_fused_step_and_trains_as_the_loss_module(tmp_pat
     assert a[-1]["lagrange_multiplier"] > 0
     td3 = OffPolicyRun(_cfg(algo="td3_lag", total_steps=80), tmp_path / "td3", progress=False)
     assert type(td3.parts.updater) is OffPolicyUpdater
+
+
+def test_the_actor_terms_build_a_graph_only_on_actor_steps():
+    fused = _updater(FusedSACUpdater)  # policy_delay 2: gradient step 1 is critic-only, step 2 an actor step
+    assert not fused.losses(_batch())["loss_actor"].requires_grad
+    fused.step(_batch())
+    assert fused.losses(_batch())["loss_actor"].requires_grad
