@@ -3,12 +3,13 @@
 import pytest
 import torch
 
-from toy_tasks import register_toy_task
+from toy_tasks import register_nan_task, register_toy_task
 from torchrl_safe.cli import main
 from torchrl_safe.recipes import TrainConfig
 from torchrl_safe.recipes.build import build_run
 from torchrl_safe.recipes.checkpoint import CheckpointError, load_checkpoint
 from torchrl_safe.recipes.config import config_from
+from torchrl_safe.recipes.loop import NonFiniteError
 from torchrl_safe.recipes.off_policy import OffPolicyRun
 
 
@@ -58,6 +59,39 @@ def test_resume_refuses_a_foreign_config(tmp_path):
     _cfg(total_steps=80, seed=3).save(tmp_path / "r" / "config.json")
     with pytest.raises(CheckpointError, match="seed"):
         OffPolicyRun.resume(tmp_path / "r", progress=False)
+
+
+@pytest.mark.parametrize("algo", ["sac_lag", "cvpo"])
+def test_non_finite_steps_stop_the_run_and_keep_its_last_good_checkpoint(algo, tmp_path, capsys):
+    """NaN observations from step 501 on (epoch 6 of 100-step epochs): one line, exit 1, the epoch-4 checkpoint."""
+    from toy_tasks import ToyNaNAfterEnv
+
+    nan_task = register_nan_task()
+    ToyNaNAfterEnv.steps = 0
+    out = tmp_path / "run"
+    code = main(["train", "--env", nan_task, "--algo", algo, "--total-steps", "1000", "--steps-per-epoch", "100",
+                 "--num-envs", "2", "--update-iters", "1", "--minibatch-size", "16", "--set", "start_learning_steps=40", "--set",
+                 "update_every=10", "--set", "hidden_sizes=[8]", "--checkpoint-every", "2", "--out", str(out),
+                 "--no-progress", "--no-plot"])
+    err = capsys.readouterr().err
+    assert code == 1 and len(err.strip().splitlines()) == 1, err
+    assert "epoch 6: non-finite" in err and "observation" in err and "(epoch 4)" in err, err
+    state = load_checkpoint(out / "checkpoints" / "last.pt")
+    assert state["epoch"] == 4 and state["env_steps"] == 400
+    assert all(bool(torch.isfinite(v).all()) for v in state["loss"].values() if v.is_floating_point())
+
+
+@pytest.mark.parametrize("algo", ["sac_lag", "td3_lag", "ddpg_lag", "cvpo"])
+def test_a_diverging_off_policy_update_is_stopped(algo, tmp_path):
+    run = OffPolicyRun(_cfg(algo, critic_lr=1e30, actor_lr=1e30, max_grad_norm=1e30, save_buffer=False),
+                       tmp_path / "r", progress=False)
+    with pytest.raises(NonFiniteError, match=r"epoch \d+: non-finite (loss_\w+|parameter [\w.]+)"):
+        run.train()
+    last = tmp_path / "r" / "checkpoints" / "last.pt"
+    if last.exists():  # only a good epoch's checkpoint is written
+        state = load_checkpoint(last)
+        assert state["epoch"] <= run.epoch
+        assert all(bool(torch.isfinite(v).all()) for v in state["loss"].values() if v.is_floating_point())
 
 
 def test_config_checks_name_the_field():

@@ -170,7 +170,8 @@ def test_bad_checkpoints_are_one_line_errors(tmp_path, capsys):
 
 
 # -- non-finite runs ---------------------------------------------------------------------------
-def test_a_run_that_goes_non_finite_stops_and_keeps_its_last_good_checkpoint(tmp_path, capsys):
+@pytest.mark.parametrize("fast_rollout", ["true", "false"])  # EpochCollector, TorchRL's Collector
+def test_a_run_that_goes_non_finite_stops_and_keeps_its_last_good_checkpoint(fast_rollout, tmp_path, capsys):
     nan_task = register_nan_task()
     from toy_tasks import ToyNaNAfterEnv
 
@@ -178,7 +179,8 @@ def test_a_run_that_goes_non_finite_stops_and_keeps_its_last_good_checkpoint(tmp
     out = tmp_path / "run"
     code = main(["train", "--env", nan_task, "--algo", "ppo_lag", "--total-steps", "1000", "--steps-per-epoch",
                  "200", "--num-envs", "2", "--update-iters", "1", "--minibatch-size", "100", "--set",
-                 "hidden_sizes=[8]", "--checkpoint-every", "1", "--out", str(out), "--no-progress", "--no-plot"])
+                 "hidden_sizes=[8]", "--set", f"fast_rollout={fast_rollout}", "--checkpoint-every", "1", "--out", str(out),
+                 "--no-progress", "--no-plot"])
     err = capsys.readouterr().err
     assert code == 1 and len(err.strip().splitlines()) == 1, err
     assert "epoch 3: non-finite observation" in err and "last good checkpoint" in err and "(epoch 2)" in err

@@ -44,7 +44,7 @@ from .build import build_run, episode_seed
 from .checkpoint import CheckpointError, rng_state, set_rng_state
 from .evaluate import evaluate_policy
 from .feedback import ConstraintFeedback
-from .rollout import EpochCollector, NonFiniteObservation
+from .rollout import CheckedPolicy, EpochCollector, NonFiniteRollout
 from .run import CHECKPOINT, LOG_NAME, NonFiniteError, Run
 
 __all__ = ["OnPolicyRun", "NonFiniteError", "episode_statistics", "normalize_advantages", "CHECKPOINT",
@@ -175,7 +175,7 @@ class OnPolicyRun(Run):
         if p.fast_rollout and EpochCollector.unsupported(p.env, p.rollout_policy) is None:
             collector = EpochCollector(p.env, p.rollout_policy, progress=bar.update, **frames)
         else:
-            ticking = _Ticking(p.rollout_policy, bar, num_envs, every=max(1, p.steps_per_epoch // num_envs // 50))
+            ticking = _Ticking(CheckedPolicy(p.rollout_policy), bar, num_envs, every=max(1, p.steps_per_epoch // num_envs // 50))
             collector = Collector(
                 p.env, ticking, **frames,
                 reset_at_each_iter=True,  # every epoch starts new episodes (OmniSafe), so resume is exact
@@ -203,7 +203,7 @@ class OnPolicyRun(Run):
                 if ticking is not None:
                     ticking.calls = 0
                 t_start = time.perf_counter()
-        except NonFiniteObservation as err:
+        except NonFiniteRollout as err:
             self._stop(str(err), self.epoch + 1)
         finally:
             bar.close()

@@ -52,6 +52,7 @@ from .config import TrainConfig
 from .evaluate import evaluate_policy
 from .feedback import ConstraintFeedback
 from .loop import episode_statistics
+from .rollout import CheckedPolicy, NonFiniteRollout
 from .run import Run
 from .off_policy_models import OffPolicyNetworks, networks_for
 from .registry import get_algorithm
@@ -268,7 +269,7 @@ class OffPolicyRun(Run):
         if cfg.n_step > 1:  # n-step returns, looking ahead within each collected batch
             postproc = MultiStep(cfg.gamma, cfg.n_step)
             postproc.reward_keys = ("reward", COST_KEY)
-        collector = Collector(p.env, p.policy, frames_per_batch=cfg.update_every, total_frames=cfg.steps_per_epoch,
+        collector = Collector(p.env, CheckedPolicy(p.policy), frames_per_batch=cfg.update_every, total_frames=cfg.steps_per_epoch,
                               auto_register_policy_transforms=False, device=p.env.device, trust_policy=True,
                               track_traj_ids=False, postproc=postproc)
         p.env.transform.load_state_dict(env_state)
@@ -299,6 +300,9 @@ class OffPolicyRun(Run):
                     for k, v in p.updater.update(p.buffer.sample, cfg.update_iters).items():
                         sums[k] = sums.get(k, 0.0) + v
                     updates += cfg.update_iters
+        except NonFiniteRollout as err:
+            self._check_finite_update(sums, epoch)  # a NaN action most likely follows a diverged update: name it
+            self._stop(str(err), epoch)
         finally:
             collector.shutdown()
         self._check_finite_update(sums, epoch)

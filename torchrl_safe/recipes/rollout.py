@@ -15,7 +15,10 @@ trust_policy=True, track_traj_ids=False)` returns, key for key and bit for bit
 several envs, with and without the normaliser). Any other stack (Sauté, your
 own transforms) is refused by `EpochCollector.unsupported` and the loop takes the
 TorchRL `Collector`. A non-finite observation stops the collection with a
-`NonFiniteObservation` naming the sub-env and the step.
+`NonFiniteObservation` naming the sub-env and the step; on the `Collector` paths
+(the on-policy loop's other stacks, the off-policy loop) `CheckedPolicy` raises it
+before the policy acts on such an observation, and `NonFiniteAction` for a
+non-finite action.
 
 >>> from torchrl_safe.recipes.rollout import EpochCollector  # the loop builds one where it applies
 """
@@ -26,7 +29,8 @@ from typing import Callable
 
 import numpy as np
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import RewardSum, StepCounter, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -35,7 +39,7 @@ from ..envs.task_env import SafetyTaskEnv
 from ..envs.transforms.obs_norm import RunningObservationNorm
 from .models import GaussianPolicy
 
-__all__ = ["EpochCollector", "NonFiniteObservation"]
+__all__ = ["CheckedPolicy", "EpochCollector", "NonFiniteAction", "NonFiniteObservation", "NonFiniteRollout"]
 
 _ROOT = ("observation", "step_count", EPISODE_REWARD_KEY, EPISODE_COST_KEY, "action", "loc", "scale",
          "action_log_prob")
@@ -43,8 +47,57 @@ _NEXT = ("observation", "step_count", EPISODE_REWARD_KEY, EPISODE_COST_KEY, "rew
          "terminated", "truncated")
 
 
-class NonFiniteObservation(RuntimeError):
+class NonFiniteRollout(RuntimeError):
+    """A rollout met a NaN or infinite value (`NonFiniteObservation`, `NonFiniteAction`)."""
+
+
+class NonFiniteObservation(NonFiniteRollout):
     """A simulator returned a NaN or infinite observation."""
+
+
+class NonFiniteAction(NonFiniteRollout):
+    """The policy returned a NaN or infinite action (its parameters went non-finite)."""
+
+
+def _first_bad(value: torch.Tensor) -> int | None:
+    finite = torch.isfinite(value)
+    if bool(finite.all()):
+        return None
+    return int((~finite).reshape(-1, value.shape[-1]).any(-1).nonzero()[0])
+
+
+class CheckedPolicy(TensorDictModuleBase):
+    """`policy`, acting only on finite observations and returning only finite actions.
+
+    Otherwise it raises `NonFiniteObservation` or `NonFiniteAction`, naming the sub-env.
+    Without it a NaN observation, or a policy whose parameters went NaN, gives a NaN
+    action, which the env refuses as bad input.
+
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from tensordict.nn import TensorDictModule
+    >>> checked = CheckedPolicy(TensorDictModule(torch.nn.Linear(3, 1), ["observation"], ["action"]))
+    >>> checked(TensorDict(observation=torch.tensor([[0.0, 1.0, 2.0], [0.0, float("nan"), 0.0]]), batch_size=[2]))
+    Traceback (most recent call last):
+    ...
+    torchrl_safe.recipes.rollout.NonFiniteObservation: non-finite observation from sub-env 1
+    """
+
+    def __init__(self, policy: TensorDictModuleBase, observation_key: str = "observation",
+                 action_key: str = "action"):
+        super().__init__()
+        self.policy, self.observation_key, self.action_key = policy, observation_key, action_key
+        self.in_keys, self.out_keys = policy.in_keys, policy.out_keys
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        bad = _first_bad(tensordict.get(self.observation_key))
+        if bad is not None:
+            raise NonFiniteObservation(f"non-finite {self.observation_key} from sub-env {bad}")
+        tensordict = self.policy(tensordict)
+        bad = _first_bad(tensordict.get(self.action_key))
+        if bad is not None:
+            raise NonFiniteAction(f"non-finite {self.action_key} from the policy for sub-env {bad}")
+        return tensordict
 
 
 class EpochCollector:

@@ -114,8 +114,10 @@ class Run:
         self.history: list[dict[str, float]] = []
         self.on_epoch: list[Callable[[dict[str, float]], Any]] = []
         self._rng_to_restore = None
+        self._saved_epoch = None  # the epoch of the checkpoint on disk, if this run wrote or resumed one
         if _state is not None:
             self._load_state_dict(_state)
+            self._saved_epoch = self.epoch
             _truncate_csv_logs(self.run_dir / LOG_NAME / "scalars", self.env_steps)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         cfg.save(self.run_dir / "config.json")
@@ -179,12 +181,13 @@ class Run:
     def save(self) -> Path:
         path = self.run_dir / CHECKPOINT
         save_checkpoint(path, self.state_dict())
+        self._saved_epoch = self.epoch
         return path
 
     def _stop(self, what: str, epoch: int) -> None:
         last = self.run_dir / CHECKPOINT
-        kept = f"the last good checkpoint is {last} (epoch {self.epoch})" if last.is_file() else \
-            "no checkpoint was written before it"
+        kept = f"the last good checkpoint is {last} (epoch {self._saved_epoch})" if self._saved_epoch is not None \
+            else "no checkpoint was written before it"
         raise NonFiniteError(f"epoch {epoch}: {what}; training stopped, {kept}.")
 
     def _log(self, metrics: dict[str, float]) -> None:
