@@ -1,7 +1,6 @@
 """The training recipe: configuration, seeded reproducibility, evaluate, plot (resume: test_recipe_trust.py)."""
 
 import json
-from pathlib import Path
 
 import pytest
 import torch
@@ -9,7 +8,6 @@ import torch
 from toy_tasks import register_toy_task
 from torchrl_safe.cli import main
 from torchrl_safe.recipes import OnPolicyRun, TrainConfig
-from torchrl_safe.recipes.checkpoint import load_checkpoint
 from torchrl_safe.recipes.evaluate import evaluate_checkpoint
 from torchrl_safe.recipes.run import CHECKPOINT
 from torchrl_safe.record.plot import aggregate, read_scalars

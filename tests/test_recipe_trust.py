@@ -18,7 +18,7 @@ import torchrl_safe
 from toy_tasks import register_nan_task, register_toy_task
 from torchrl_safe.cli import main
 from torchrl_safe.recipes import OnPolicyRun, TrainConfig
-from torchrl_safe.recipes.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from torchrl_safe.recipes.checkpoint import CheckpointError, load_checkpoint
 from torchrl_safe.recipes.loop import CHECKPOINT, NonFiniteError, _Ticking, epoch_line
 from torchrl_safe.record.plot import make_figure, read_scalars
 

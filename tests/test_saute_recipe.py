@@ -14,7 +14,7 @@ from torchrl_safe.envs import SauteStateAugmentation
 from torchrl_safe.envs.transforms.saute import saute_normaliser
 from torchrl_safe.recipes import Algorithm, EpochHook, OnPolicyRun, TrainConfig
 from torchrl_safe.recipes.algorithms import saute as sa
-from torchrl_safe.recipes.algorithms.ppo import PPO, make_lagrangian_loss, make_ppo_updater
+from torchrl_safe.recipes.algorithms.ppo import make_lagrangian_loss, make_ppo_updater
 from torchrl_safe.recipes.build import make_training_env
 from torchrl_safe.recipes.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_safe.recipes.evaluate import evaluate_checkpoint
