@@ -108,6 +108,8 @@ def test_config_checks_name_the_field():
         build_run(_cfg())
     with pytest.raises(ValueError, match="on-policy"):
         OffPolicyRun(_cfg(algo="ppo_lag"), "/tmp/never_created_off_policy", progress=False)
+    with pytest.raises(ValueError, match="save_buffer .*'ppo_lag' is on-policy"):
+        build_run(_cfg(algo="ppo_lag"))
 
 
 def test_n_step_returns_reach_the_buffer(tmp_path):

@@ -155,6 +155,9 @@ def build_run(cfg: TrainConfig) -> RunParts:
     algorithm = get_algorithm(cfg.algo)
     if "off_policy" in algorithm.tags:
         raise ValueError(f"algo {cfg.algo!r} is off-policy: train it with torchrl_safe.recipes.off_policy.OffPolicyRun.")
+    if cfg.save_buffer:
+        raise ValueError(f"save_buffer (--save-buffer) is for the off-policy algorithms' replay buffer; {cfg.algo!r} "
+                         "is on-policy and has none (its checkpoints resume exactly as they are).")
     prepare_process(cfg)
     env = make_training_env(cfg, algorithm)
     try:
