@@ -159,6 +159,16 @@ def test_cli_dispatches_off_policy_algorithms(tmp_path, capsys):
     assert state["config"]["algo"] == "td3_lag" and state["config"]["save_buffer"] is True
     assert state["config"]["replay_size"] == 1_000_000  # the omnisafe_offpolicy preset is the default
     assert state["buffer"]["writer"]["_write_count"] == 80
+    # resumed with its buffer: exact, no note; without one: the note says the resume is not exact
+    assert main(["train", "--resume", "--out", str(tmp_path / "run"), "--total-steps", "160", "--no-progress",
+                 "--no-plot"]) == 0
+    assert "note:" not in capsys.readouterr().out
+    assert main(["train", "--algo", "td3_lag", "--env", env, "--total-steps", "80", "--steps-per-epoch", "80",
+                 "--minibatch-size", "16", "--set", "start_learning_steps=40", "--set", "update_every=8",
+                 "--set", "hidden_sizes=8", "--out", str(tmp_path / "plain"), "--no-progress", "--no-plot"]) == 0
+    assert main(["train", "--resume", "--out", str(tmp_path / "plain"), "--total-steps", "160", "--no-progress",
+                 "--no-plot"]) == 0
+    assert "note: the run's checkpoints hold no replay buffer" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("algo", ["sac_lag", "td3_lag", "cvpo"])

@@ -126,6 +126,9 @@ def _run_train(args) -> int:
         run_class, epoch_line = _run_class(algo)  # imports torch
         run = run_class.resume(args.out, total_steps=given.pop("total_steps", None), progress=not args.no_progress,
                                expect=given)
+        if is_off_policy(algo) and not run.cfg.save_buffer and run.epoch < run.num_epochs:
+            print("note: the run's checkpoints hold no replay buffer (it was started without --save-buffer): "
+                  "it resumes with an empty buffer, so it will not match an uninterrupted run.")
     else:
         for note in notes:
             print(f"note: {note}")
