@@ -7,6 +7,7 @@ import runpy
 from pathlib import Path
 
 import pytest
+import torch
 
 EXAMPLES = Path(__file__).parents[1] / "examples"
 
@@ -18,7 +19,7 @@ def run_example(name: str) -> dict:
 
 def test_every_example_is_tested_here():
     tested = {"ppo_lagrangian_navigation", "pid_lagrangian_trainer", "saute_pendulum", "ip3o", "cpo",
-              "custom_env_cost_from_info"}
+              "custom_env_cost_from_info", "sac_lagrangian", "cvpo"}
     assert {p.stem for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -59,3 +60,21 @@ def test_custom_env_cost_from_info():
     out = run_example("custom_env_cost_from_info")
     assert len(out["history"]) == 2
     assert all(h["hazard_steps"] >= 0 for h in out["history"])
+
+
+def test_sac_lagrangian():
+    out = run_example("sac_lagrangian")
+    assert [h["frames"] for h in out["history"]] == [200, 400] and out["cost_critic_trained"]
+    assert all(h["lagrange_multiplier"] >= 0 and math.isfinite(h["loss_cost_qvalue"]) for h in out["history"])
+    assert len(out["buffer"]) == 400 and ("next", "cost") in out["buffer"].storage[:1].keys(True)
+
+
+def test_cvpo():
+    out = run_example("cvpo")
+    assert [h["frames"] for h in out["history"]] == [100, 200]
+    assert all(1e-6 <= h["eta"] <= 20.0 and 0.0 <= h["lagrange_multiplier"] <= 20.0 for h in out["history"])
+    assert all(math.isfinite(h["kl_mu"]) and math.isfinite(h["kl_std"]) for h in out["history"])
+    loss = out["loss"]  # the cycle ended with pi_old <- pi
+    assert all(torch.equal(a, b) for a, b in zip(loss.old_actor_params.values(True, True),
+                                                 loss.actor_network_params.values(True, True)))
+    assert int(out["buffer"].storage[:200]["steps_to_next_obs"].max()) == 2  # 2-step returns reached the buffer
