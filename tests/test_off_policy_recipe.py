@@ -70,9 +70,9 @@ def test_non_finite_steps_stop_the_run_and_keep_its_last_good_checkpoint(algo, t
     ToyNaNAfterEnv.steps = 0
     out = tmp_path / "run"
     code = main(["train", "--env", nan_task, "--algo", algo, "--total-steps", "1000", "--steps-per-epoch", "100",
-                 "--num-envs", "2", "--update-iters", "1", "--minibatch-size", "16", "--set", "start_learning_steps=40", "--set",
-                 "update_every=10", "--set", "hidden_sizes=[8]", "--checkpoint-every", "2", "--out", str(out),
-                 "--no-progress", "--no-plot"])
+                 "--num-envs", "2", "--update-iters", "1", "--minibatch-size", "16", "--set",
+                 "start_learning_steps=40", "--set", "update_every=10", "--set", "hidden_sizes=[8]",
+                 "--checkpoint-every", "2", "--out", str(out), "--no-progress", "--no-plot"])
     err = capsys.readouterr().err
     assert code == 1 and len(err.strip().splitlines()) == 1, err
     assert "epoch 6: non-finite" in err and "observation" in err and "(epoch 4)" in err, err

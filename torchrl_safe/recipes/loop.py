@@ -175,7 +175,8 @@ class OnPolicyRun(Run):
         if p.fast_rollout and EpochCollector.unsupported(p.env, p.rollout_policy) is None:
             collector = EpochCollector(p.env, p.rollout_policy, progress=bar.update, **frames)
         else:
-            ticking = _Ticking(CheckedPolicy(p.rollout_policy), bar, num_envs, every=max(1, p.steps_per_epoch // num_envs // 50))
+            every = max(1, p.steps_per_epoch // num_envs // 50)
+            ticking = _Ticking(CheckedPolicy(p.rollout_policy), bar, num_envs, every=every)
             collector = Collector(
                 p.env, ticking, **frames,
                 reset_at_each_iter=True,  # every epoch starts new episodes (OmniSafe), so resume is exact

@@ -269,9 +269,9 @@ class OffPolicyRun(Run):
         if cfg.n_step > 1:  # n-step returns, looking ahead within each collected batch
             postproc = MultiStep(cfg.gamma, cfg.n_step)
             postproc.reward_keys = ("reward", COST_KEY)
-        collector = Collector(p.env, CheckedPolicy(p.policy), frames_per_batch=cfg.update_every, total_frames=cfg.steps_per_epoch,
-                              auto_register_policy_transforms=False, device=p.env.device, trust_policy=True,
-                              track_traj_ids=False, postproc=postproc)
+        collector = Collector(p.env, CheckedPolicy(p.policy), frames_per_batch=cfg.update_every,
+                              total_frames=cfg.steps_per_epoch, auto_register_policy_transforms=False,
+                              device=p.env.device, trust_policy=True, track_traj_ids=False, postproc=postproc)
         p.env.transform.load_state_dict(env_state)
         set_rng_state(rng)
         p.env.set_seed(episode_seed(cfg.seed, self.epoch, num_envs))
