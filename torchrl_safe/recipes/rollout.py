@@ -60,10 +60,11 @@ class NonFiniteAction(NonFiniteRollout):
 
 
 def _first_bad(value: torch.Tensor) -> int | None:
-    finite = torch.isfinite(value)
-    if bool(finite.all()):
+    """The first sub-env with a non-finite entry in `value` (`[..., n]`), or `None` (numpy: a few µs a step)."""
+    finite = np.isfinite(value.detach().cpu().numpy())
+    if finite.all():
         return None
-    return int((~finite).reshape(-1, value.shape[-1]).any(-1).nonzero()[0])
+    return int(np.flatnonzero(~finite.reshape(-1, value.shape[-1]).all(-1))[0])
 
 
 class CheckedPolicy(TensorDictModuleBase):
