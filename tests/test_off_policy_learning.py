@@ -38,7 +38,7 @@ def test_sac_violates_and_sac_lag_satisfies_the_limit(seed, tmp_path):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_cvpo_ends_under_the_limit(seed, tmp_path):
     # CVPO's own duals: no episode-cost controller; 2-step returns, 4 gradient steps per 8 env steps
-    cost, reward, history = run("cvpo", seed, tmp_path, total_steps=3_200, start_learning_steps=0, n_step=2,
+    cost, reward, history = run("cvpo", seed, tmp_path, total_steps=2_400, start_learning_steps=0, n_step=2,
                                 update_iters=4, polyak=0.05)
     assert history[0]["episode_cost"] > 2 * LIMIT  # the first policy breaks the limit
     assert cost <= 1.25 * LIMIT, f"CVPO should end near or under {LIMIT}, got {cost:.2f}"
