@@ -59,9 +59,9 @@ class NonFiniteAction(NonFiniteRollout):
     """The policy returned a NaN or infinite action (its parameters went non-finite)."""
 
 
-def _first_bad(value: torch.Tensor) -> int | None:
+def _first_bad(value: np.ndarray) -> int | None:
     """The first sub-env with a non-finite entry in `value` (`[..., n]`), or `None` (numpy: a few µs a step)."""
-    finite = np.isfinite(value.detach().cpu().numpy())
+    finite = np.isfinite(value)
     if finite.all():
         return None
     return int(np.flatnonzero(~finite.reshape(-1, value.shape[-1]).all(-1))[0])
@@ -91,11 +91,11 @@ class CheckedPolicy(TensorDictModuleBase):
         self.in_keys, self.out_keys = policy.in_keys, policy.out_keys
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        bad = _first_bad(tensordict.get(self.observation_key))
+        bad = _first_bad(tensordict.get(self.observation_key).detach().cpu().numpy())
         if bad is not None:
             raise NonFiniteObservation(f"non-finite {self.observation_key} from sub-env {bad}")
         tensordict = self.policy(tensordict)
-        bad = _first_bad(tensordict.get(self.action_key))
+        bad = _first_bad(tensordict.get(self.action_key).detach().cpu().numpy())
         if bad is not None:
             raise NonFiniteAction(f"non-finite {self.action_key} from the policy for sub-env {bad}")
         return tensordict
@@ -196,8 +196,8 @@ class EpochCollector:
                 r_obs[t], r_count[t], r_rew[t], r_cost[t] = obs_np, step_count, ep_reward, ep_cost
                 r_act[t], r_loc[t], r_scale[t], r_logp[t] = action, loc.numpy(), scale.numpy(), log_prob.numpy()
                 raw, reward, cost, terminated, truncated = base.step_arrays(action.reshape(n, -1))
-                if not np.isfinite(raw).all():
-                    bad = int(np.flatnonzero(~np.isfinite(raw).all(-1))[0])
+                bad = _first_bad(raw)
+                if bad is not None:
                     raise NonFiniteObservation(f"non-finite observation from sub-env {bad} at step {t + 1} of the epoch")
                 obs_np = raw.reshape(obs_shape)
                 obs_np = norm.transform_array(obs_np) if norm is not None else obs_np.copy()
