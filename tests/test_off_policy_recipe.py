@@ -45,6 +45,18 @@ def test_resume_with_the_buffer_is_exact(algo, tmp_path):
         assert torch.equal(full.parts.loss.estep_dual, resumed.parts.loss.estep_dual)
 
 
+def test_resume_with_a_wrapped_buffer_is_exact(tmp_path):
+    """A ring buffer smaller than the run (100 < 240 steps) resumes at its write position, bit-identically."""
+    full = OffPolicyRun(_cfg(replay_size=100), tmp_path / "full", progress=False)
+    full.train()
+    OffPolicyRun(_cfg(replay_size=100, total_steps=160), tmp_path / "part", progress=False).train()
+    resumed = OffPolicyRun.resume(tmp_path / "part", total_steps=240, progress=False)
+    resumed.train()
+    a, b = _params(full), _params(resumed)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert torch.equal(full.parts.buffer.storage[:100]["observation"], resumed.parts.buffer.storage[:100]["observation"])
+
+
 def test_without_the_buffer_resume_starts_empty(tmp_path):
     run = OffPolicyRun(_cfg(save_buffer=False, total_steps=80), tmp_path / "r", progress=False)
     run.train()
