@@ -339,7 +339,8 @@ def test_several_grids_sweep_one_field_at_a_time():
 def test_shipped_specs_are_valid():
     root = Path(__file__).resolve().parents[2] / "studies"
     specs = {p.stem: load_spec(p) for p in sorted(root.glob("*.yaml"))}
-    assert {"safety_first", "omnisafe_benchmark", "smoke", "safety_first_cost_limit"} <= set(specs)
+    assert {"safety_first", "omnisafe_benchmark", "smoke", "safety_first_cost_limit", "omnisafe_table2_pointgoal1",
+            "safety_first_steps_per_epoch"} <= set(specs)
     for name, spec in specs.items():
         # the compute written at the top of each spec is the spec's
         text = (root / f"{name}.yaml").read_text()

@@ -10,10 +10,15 @@ The spec's keys:
   `grid`, the base config runs over the seeds). Or a list
   of such mappings, for sweeps one field at a time: the trials are then the union of
   their products (a setting two of them share is run in each, under each one's name).
+  A grid mapping may hold `seeds`: the seeds of its points, in place of the spec's.
 - `zip`: field -> list of values that move together (one axis of the product, for
   example `steps_per_epoch` with the matching `total_steps`); or a list of such groups.
 - `seeds`: a list of seeds (default `[0]`), each in [0, 2**32 - 1] (the seeds numpy takes, so
-  `train` runs them); every grid point runs each one.
+  `train` runs them); every grid point runs each one (but those of a grid with its own `seeds`).
+- `order`: the order of the trials, the order a sweep starts them in: `points_first` (the
+  default: each grid point with each of its seeds, then the next point) or `seeds_first`
+  (every point with its first seed, then every point with its second, and so on: with
+  compute cut short, one seed of every point comes before a second seed of any).
 - `resources`: per trial, `cpu` (default 1) and `gpu` (default 0, a fraction allowed).
 - `max_failures`: how often a failed trial is retried from its last checkpoint (default 2).
 
@@ -38,6 +43,11 @@ Examples:
     ['cost_limit=25,seed=0', 'cost_limit=25,seed=1', 'cost_limit=50,seed=0', 'cost_limit=50,seed=1']
     >>> spec.trials()[2].config.cost_limit, spec.trials()[2].config.total_steps
     (50.0, 40000)
+    >>> by_seed = StudySpec.from_dict({"grid": [{"cost_limit": [25, 50]}, {"cost_limit": [75], "seeds": [0, 1, 2]}],
+    ...                                "seeds": [0, 1], "order": "seeds_first"}, name="by_seed")
+    >>> [t.name for t in by_seed.trials()]  # doctest: +NORMALIZE_WHITESPACE
+    ['cost_limit=25,seed=0', 'cost_limit=50,seed=0', 'cost_limit=75,seed=0', 'cost_limit=25,seed=1',
+     'cost_limit=50,seed=1', 'cost_limit=75,seed=1', 'cost_limit=75,seed=2']
     >>> StudySpec.from_dict({"grid": {"cost_limt": [25]}}, name="typo")
     Traceback (most recent call last):
     ...
@@ -60,7 +70,9 @@ from ..recipes.registry import default_preset, get_algorithm
 
 __all__ = ["StudySpec", "Trial", "load_spec", "MAX_TRIALS", "NAME_MAX", "SEED_MAX"]
 
-_KEYS = ("name", "preset", "base", "grid", "zip", "seeds", "resources", "max_failures")
+_KEYS = ("name", "preset", "base", "grid", "zip", "seeds", "order", "resources", "max_failures")
+#: The values of the spec key `order` (the first is the default).
+ORDERS = ("points_first", "seeds_first")
 _RESOURCES = ("cpu", "gpu")
 #: The most trials a spec may make unless the caller accepts more (`sweep --max-trials`).
 MAX_TRIALS = 10_000
@@ -139,6 +151,8 @@ class StudySpec:
     grid: list[dict[str, list[Any]]] = field(default_factory=lambda: [{}])
     zip: list[dict[str, list[Any]]] = field(default_factory=list)
     seeds: list[int] = field(default_factory=lambda: [0])
+    grid_seeds: list[list[int] | None] = field(default_factory=lambda: [None])
+    order: str = ORDERS[0]
     resources: dict[str, float] = field(default_factory=lambda: {"cpu": 1, "gpu": 0})
     max_failures: int = 2
 
@@ -168,8 +182,10 @@ class StudySpec:
         grids = [grids] if grids is None or isinstance(grids, Mapping) else grids
         if not isinstance(grids, list) or not grids:
             raise ValueError("grid must be a mapping of field -> list (or a non-empty list of such mappings).")
+        grid_seeds = [_seeds(g.get("seeds"), "grid.seeds") if isinstance(g, Mapping) and "seeds" in g else None
+                      for g in grids]
         grid = [{_check_field(k, "grid"): _value_list(v, f"grid.{k}")
-                 for k, v in renamed_fields(_mapping(g, "grid")).items()} for g in grids]
+                 for k, v in renamed_fields(_mapping(g, "grid")).items() if k != "seeds"} for g in grids]
         if "grid" in data and not all(grid):
             raise ValueError("grid has an empty mapping: name at least one field (or leave grid out to run the "
                              "base config over the seeds).")
@@ -192,10 +208,10 @@ class StudySpec:
                 if swept.count(key) > 1 or key in base:
                     where = "base and a sweep" if key in base else "two sweeps"
                     raise ValueError(f"{key} is set in {where}: give each field one place.")
-        seeds = _value_list(data.get("seeds", [0]), "seeds")
-        if any(not isinstance(s, int) or isinstance(s, bool) or not 0 <= s <= SEED_MAX for s in seeds) \
-                or len(set(seeds)) < len(seeds):
-            raise ValueError(f"seeds must be distinct integers in [0, 2**32 - 1] (numpy's seeds), got {seeds}.")
+        seeds = _seeds(data.get("seeds", [0]), "seeds")
+        order = data.get("order", ORDERS[0])
+        if order not in ORDERS:
+            raise ValueError(f"order must be one of {', '.join(ORDERS)}, got {order!r}.")
         resources = _mapping(data.get("resources"), "resources")
         for key, value in resources.items():
             if key not in _RESOURCES:
@@ -212,7 +228,7 @@ class StudySpec:
         if preset is not None and not isinstance(preset, str):
             raise ValueError(f"preset must be a preset's name, got {preset!r}.")
         spec = cls(name=study_name, preset=preset, base=base, grid=grid, zip=zips, seeds=list(seeds),
-                   resources=resources, max_failures=max_failures)
+                   grid_seeds=grid_seeds, order=order, resources=resources, max_failures=max_failures)
         if max_trials is not None and spec.num_trials > max_trials:
             raise ValueError(f"the spec makes {spec.num_trials:,} trials, more than the limit of {max_trials:,}: "
                              f"shrink the grid, or accept it with --max-trials {spec.num_trials} "
@@ -223,11 +239,19 @@ class StudySpec:
     def to_dict(self) -> dict[str, Any]:
         """The spec as plain data (`from_dict` reads it back)."""
         data = {"name": self.name, "preset": self.preset, "base": dict(self.base),
-                "grid": [dict(g) for g in self.grid if g], "zip": [dict(g) for g in self.zip],
+                "grid": [{**g, **({"seeds": list(s)} if s is not None else {})}
+                         for g, s in zip(self.grid, self._grid_seeds()) if g],
+                "zip": [dict(g) for g in self.zip],
                 "seeds": list(self.seeds), "resources": dict(self.resources), "max_failures": self.max_failures}
         if not data["grid"]:  # the base config over the seeds
             del data["grid"]
+        if self.order != ORDERS[0]:  # a spec of the default order reads as it did before the key
+            data["order"] = self.order
         return data
+
+    def _grid_seeds(self) -> list[list[int] | None]:
+        """Each grid's own seeds (None: the spec's)."""
+        return list(self.grid_seeds) + [None] * (len(self.grid) - len(self.grid_seeds))
 
     @property
     def swept_fields(self) -> list[str]:
@@ -239,37 +263,60 @@ class StudySpec:
     def num_trials(self) -> int:
         """How many trials the spec makes, from its lists' lengths (none is built)."""
         zipped = math.prod(len(next(iter(g.values()))) for g in self.zip)
-        return sum(math.prod(len(v) for v in g.values()) for g in self.grid) * zipped * len(self.seeds)
+        return sum(math.prod(len(v) for v in g.values()) * len(s if s is not None else self.seeds)
+                   for g, s in zip(self.grid, self._grid_seeds())) * zipped
 
     def points(self) -> list[dict[str, Any]]:
         """The grid points: for each grid, the cartesian product of its lists and the zip groups."""
+        return [point for point, _ in self._point_seeds()]
+
+    def _point_seeds(self) -> list[tuple[dict[str, Any], list[int]]]:
+        """Each grid point with its seeds (its grid's, else the spec's)."""
         zips = [[dict(zip(g, row)) for row in zip(*g.values())] for g in self.zip]
         points = []
-        for grid in self.grid:
+        for grid, seeds in zip(self.grid, self._grid_seeds()):
             axes = [[{k: v} for v in values] for k, values in grid.items()] + zips
-            points += [{k: v for part in combo for k, v in part.items()} for combo in itertools.product(*axes)]
+            points += [({k: v for part in combo for k, v in part.items()}, seeds if seeds is not None else self.seeds)
+                       for combo in itertools.product(*axes)]
         return points
 
+    def _runs(self) -> list[tuple[dict[str, Any], int]]:
+        """The (grid point, seed) pairs in the spec's `order`."""
+        pairs = self._point_seeds()
+        if self.order == "points_first":
+            return [(point, seed) for point, seeds in pairs for seed in seeds]
+        rounds = max(len(seeds) for _, seeds in pairs)
+        return [(point, seeds[r]) for r in range(rounds) for point, seeds in pairs if r < len(seeds)]
+
     def trials(self) -> list[Trial]:
-        """Every trial: each grid point with each seed, named from the values that vary."""
+        """Every trial: each grid point with each of its seeds, in the spec's `order`, named from the values
+        that vary."""
         trials, names = [], set()
-        for point in self.points():
-            for seed in self.seeds:
-                values = {**self.base, **point, "seed": seed}
-                algo = values.get("algo", TrainConfig.algo)
-                preset = self.preset or default_preset(algo)
-                try:
-                    cfg, _ = config_from(preset, values)
-                except ValueError as err:
-                    where = ", ".join(f"{k}={v!r}" for k, v in point.items()) or "base"
-                    raise ValueError(f"the trial {where} (seed {seed}): {err}") from None
-                _check_names(cfg)
-                name = _trial_name(point, seed)
-                if name in names:
-                    raise ValueError(f"two trials would share the name {name!r}: give the values distinct labels.")
-                names.add(name)
-                trials.append(Trial(name=name, values=point, seed=seed, config=cfg))
+        for point, seed in self._runs():
+            values = {**self.base, **point, "seed": seed}
+            algo = values.get("algo", TrainConfig.algo)
+            preset = self.preset or default_preset(algo)
+            try:
+                cfg, _ = config_from(preset, values)
+            except ValueError as err:
+                where = ", ".join(f"{k}={v!r}" for k, v in point.items()) or "base"
+                raise ValueError(f"the trial {where} (seed {seed}): {err}") from None
+            _check_names(cfg)
+            name = _trial_name(point, seed)
+            if name in names:
+                raise ValueError(f"two trials would share the name {name!r}: give the values distinct labels.")
+            names.add(name)
+            trials.append(Trial(name=name, values=point, seed=seed, config=cfg))
         return trials
+
+
+def _seeds(values: Any, key: str) -> list[int]:
+    """A checked list of seeds: distinct integers in [0, SEED_MAX]."""
+    seeds = _value_list(values, key)
+    if any(not isinstance(s, int) or isinstance(s, bool) or not 0 <= s <= SEED_MAX for s in seeds) \
+            or len(set(seeds)) < len(seeds):
+        raise ValueError(f"{key} must be distinct integers in [0, 2**32 - 1] (numpy's seeds), got {seeds}.")
+    return list(seeds)
 
 
 def _check_names(cfg: TrainConfig) -> None:
