@@ -8,6 +8,7 @@ nav:
   - "OmniSafe's settings, field by field": omnisafe-settings.md
   - Training speed: performance.md
   - Reproducing Safety First: reproducing-safety-first.md
+  - Benchmarks: benchmarks.md
   - Tutorials:
       - Add a cost to any TorchRL env: tutorials/add-a-cost.md
       - PPO-Lagrangian in your own TorchRL loop: tutorials/ppo-lagrangian.md

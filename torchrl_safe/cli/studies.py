@@ -12,6 +12,10 @@
   stderr (and under `damaged` in `--json`). With `--json` stdout is exactly one JSON
   document; every other line goes to stderr.
 
+- `torchrl-safe benchmarks [--omnisafe DIR] [--safety-first DIR] [--out FILE] [--img-dir DIR]`:
+  regenerate the benchmark page (`docs/benchmarks.md`) and its figures from the committed
+  study directories (`torchrl_safe.studies.benchmark_page`).
+
 A bad spec, a busy study directory or a file that cannot be written is refused (one
 line, exit status 2) before Ray starts.
 """
@@ -121,7 +125,35 @@ def _run_report(args) -> int:
     return 0
 
 
+def _configure_benchmarks(p: argparse.ArgumentParser) -> None:
+    from ..studies.benchmark_page import OMNISAFE_STUDY, SAFETY_FIRST_STUDY
+
+    p.add_argument("--omnisafe", type=Path, default=OMNISAFE_STUDY,
+                   help="the study of studies/omnisafe_table2_pointgoal1.yaml (missing: all pending)")
+    p.add_argument("--safety-first", type=Path, default=SAFETY_FIRST_STUDY,
+                   help="the study of studies/safety_first_steps_per_epoch.yaml (missing: all pending)")
+    p.add_argument("--out", type=Path, default=Path("docs/benchmarks.md"), help="the page to write")
+    p.add_argument("--img-dir", type=Path, default=Path("docs/img"), help="where its figures go")
+
+
+def _run_benchmarks(args) -> int:
+    from ..studies.benchmark_page import write_page
+
+    if args.out.suffix != ".md" or args.out.is_dir():
+        raise ValueError(f"--out must be a Markdown file (.md), got {args.out}.")
+    try:
+        written = write_page(args.omnisafe, args.safety_first, args.out, args.img_dir)
+    except OSError as err:
+        if isinstance(err, (FileNotFoundError, NotADirectoryError)):
+            raise
+        raise ValueError(f"cannot write the page or its figures ({err.strerror or err}).") from None
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
 COMMANDS = (
     ("sweep", _configure_sweep, _run_sweep, "run a study (a grid of training runs) on Ray Tune"),
     ("report", _configure_report, _run_report, "tables and figures of a study"),
+    ("benchmarks", _configure_benchmarks, _run_benchmarks, "regenerate docs/benchmarks.md from the committed studies"),
 )
