@@ -5,6 +5,11 @@
 `train --help` lists every field with its help, the docstring under the field.
 `train --resume` continues the run in `--out` exactly as configured: a flag that
 would change it is refused, except `--total-steps`, which extends the budget.
+`train --config RUN/config.json` reruns a run from its config (flags and `--set` still
+override a field); `--stop-after-steps N` stops a run (new, rerun or resumed) once it
+has done N env steps, with a checkpoint, every schedule as in the whole run (the actor's
+learning rate decays over `total_steps`), so a prefix of a run is the same as the
+run's first N steps and `--resume` continues it.
 
 >>> from torchrl_safe.cli import main
 >>> import tempfile
@@ -94,6 +99,11 @@ def _configure_train(p: argparse.ArgumentParser) -> None:
                    help="off-policy: checkpoints hold the replay buffer, so --resume continues exactly")
     p.add_argument("--compile", action="store_true", default=None,
                    help="torch.compile the loss module's gradient step instead of taking the fused step")
+    p.add_argument("--config", type=Path, default=None, metavar="CONFIG_JSON",
+                   help="start from a run's config.json (a rerun of that run); flags and --set override it")
+    p.add_argument("--stop-after-steps", type=int, default=None, metavar="N",
+                   help="stop (with a checkpoint) once the run has done N env steps, a multiple of "
+                        "steps_per_epoch; the schedules stay the whole run's, and --resume continues it")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its last checkpoint (--total-steps extends it)")
     p.add_argument("--overwrite", action="store_true",
@@ -127,9 +137,35 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, list[str]]:
     overrides; returns the config and notes on what was adjusted. A field set here that the algorithm
     does not read is refused, naming the algorithm."""
     given = _given(args)
+    if getattr(args, "config", None) is not None:  # a rerun: the run's own config, the command line over it
+        if args.preset is not None:
+            raise ValueError("--config gives every field: --preset cannot be used with it.")
+        base = TrainConfig.load(args.config).to_dict()
+        check_reads(get_algorithm(given.get("algo", base["algo"])), given)
+        return TrainConfig.from_dict({**base, **given}), []
     algo = given.get("algo", _DEFAULTS.algo)
     check_reads(get_algorithm(algo), given)
     return config_from(args.preset or default_preset(algo), given)
+
+
+class _StoppedAfter(Exception):
+    """`--stop-after-steps` reached: the run stops where it is, its checkpoint written."""
+
+
+def _stop_after(run, steps: int) -> None:
+    """Stop `run` (with a checkpoint) at the end of the epoch that reaches `steps` env steps."""
+    if steps % run.cfg.steps_per_epoch or not 0 < steps <= run.cfg.total_steps:
+        raise ValueError(f"--stop-after-steps must be a multiple of steps_per_epoch ({run.cfg.steps_per_epoch}) "
+                         f"in [{run.cfg.steps_per_epoch}, total_steps {run.cfg.total_steps}], got {steps}.")
+    if steps <= run.env_steps:
+        raise ValueError(f"--stop-after-steps {steps}: the run has already done {run.env_steps} env steps.")
+
+    def check(metrics) -> None:
+        if run.env_steps >= steps and run.epoch < run.num_epochs:
+            run.save()
+            raise _StoppedAfter()
+
+    run.on_epoch.append(check)
 
 
 class _Terminated(KeyboardInterrupt):
@@ -159,6 +195,10 @@ def _train(args) -> int:
         raise ValueError("--resume and --overwrite exclude each other.")
     if args.resume and args.preset is not None:
         raise ValueError("--resume continues the run as configured: --preset cannot change it.")
+    if args.resume and args.config is not None:
+        raise ValueError("--resume continues the run as configured: --config cannot change it.")
+    if args.stop_after_steps is not None and args.stop_after_steps < 1:
+        raise ValueError(f"--stop-after-steps must be >= 1, got {args.stop_after_steps}.")
     # the command line is checked in full before torch is imported
     given = _given(args) if args.resume else None
     cfg, notes = (None, []) if args.resume else config_from_args(args)
@@ -179,7 +219,13 @@ def _train(args) -> int:
     if args.no_progress:  # with the bar, the loop prints these
         run.on_epoch.append(lambda m: print(run.epoch_line(m), flush=True))
     with run:  # the run directory stays locked until its plot is written
-        run.train()
+        if args.stop_after_steps is not None:
+            _stop_after(run, args.stop_after_steps)  # refused: a new run removes what it wrote, as any stop
+        try:
+            run.train()
+        except _StoppedAfter:
+            print(f"stopped after {run.env_steps} env steps (epoch {run.epoch}/{run.num_epochs}), checkpointed: "
+                  f"continue with torchrl-safe train --out {args.out} --resume")
         if not args.no_plot:
             _plot([args.out], args.out / "curves.png")
     return 0
