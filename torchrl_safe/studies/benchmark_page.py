@@ -358,14 +358,23 @@ _KEPT = [
     "## How the runs are kept",
     "",
     "The long runs are studies (`torchrl-safe sweep SPEC --out benchmarks/results/NAME`), each trial an "
-    "ordinary run directory under `trials/<name>/`. What is committed, per study: `study.json`, and per trial "
-    "`config.json`, `train/scalars/*.csv`, `attempts.jsonl`, `result.json` (once it ends) and, for a trial "
-    "that has not finished, `checkpoints/last.pt`, so that a later session resumes it where it stopped. Left "
-    "out: `ray/` (Tune's own records; a resumed driver writes a new `driver-N` there), `.lock` files, "
-    "`curves.png` and the checkpoints of finished trials. Nothing committed holds an absolute path: a clone "
-    "anywhere continues the study with",
+    "ordinary run directory under `trials/<name>/`. Committed, per study: `study.json`, and per trial "
+    "`config.json`, `train/scalars/*.csv`, `attempts.jsonl`, `result.json` (once it has ended) and, for a "
+    "trial that has not finished, `checkpoints/last.pt`, from which a later session resumes it. A finished "
+    "trial's checkpoint may be left out (it is needed only to extend the run with `train --resume "
+    "--total-steps`). `benchmarks/results/.gitignore` leaves out the rest: `ray/` (Tune's own records, which "
+    "hold absolute paths; a resumed driver writes a new `ray/driver-N`), the `.lock` files, temporary files "
+    "and the figures (`curves.png`, `report/`), which are regenerated from the logs.",
+    "",
+    "Nothing committed names the directory the study ran in, so a clone anywhere continues it with the same "
+    "spec:",
     "",
     "```bash\ntorchrl-safe sweep SPEC --out benchmarks/results/NAME --resume\n```",
+    "",
+    "Finished trials are kept, the unfinished ones continue from their committed checkpoints (ending as an "
+    "uninterrupted run would, bit for bit), and the pending ones start in the spec's order (`order: "
+    "seeds_first`: one seed of every algorithm before a second seed of any). A test commits a tiny study "
+    "with git, clones it to another path and resumes it there.",
     "",
     "## Rerunning a run",
     "",
