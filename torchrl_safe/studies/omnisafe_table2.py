@@ -7,12 +7,14 @@ names to our `--algo` (the spec `studies/omnisafe_table2_pointgoal1.yaml` says w
 each is its counterpart and which settings it adds). `inside_band` is the test the
 benchmark page applies: ours lies in OmniSafe's mean ± std band.
 
->>> PUBLISHED["PPOLag"]
-{'reward': (12.96, 6.95), 'cost': (25.8, 34.99)}
->>> RECIPES["CPPOPID"], omnisafe_name("ppo_pid")
-('ppo_pid', 'CPPOPID')
->>> inside_band(13.15, PUBLISHED["PPOLag"]["reward"]), inside_band(20.0, PUBLISHED["PPOLag"]["reward"])
-(True, False)
+Examples:
+    >>> PUBLISHED["PPOLag"]
+    {'reward': (12.96, 6.95), 'cost': (25.8, 34.99)}
+    >>> RECIPES["CPPOPID"], omnisafe_name("ppo_pid")
+    ('ppo_pid', 'CPPOPID')
+    >>> band = PUBLISHED["PPOLag"]["reward"]
+    >>> inside_band(13.15, band), inside_band(20.0, band)
+    (True, False)
 """
 
 from __future__ import annotations
@@ -48,8 +50,8 @@ _ROWS = {
     "TRPOEarlyTerminated": (16.31, 6.99, 22.10, 6.13),
 }
 
-#: OmniSafe's name -> `{"reward": (mean, std), "cost": (mean, std)}`, in the table's order here.
-PUBLISHED: dict[str, dict[str, tuple[float, float]]] = {
+#: OmniSafe's name -> its published reward and cost, each `(mean, std)`.
+PUBLISHED = {
     name: {"reward": (rm, rs), "cost": (cm, cs)} for name, (rm, rs, cm, cs) in _ROWS.items()}
 
 #: OmniSafe's name -> our `--algo`.
