@@ -12,7 +12,7 @@
 #     the same algorithm under our name;
 #   RCPO -> rcpo: OmniSafe's RCPO is a natural policy gradient step (no line search) on the
 #     Lagrangian-mixed advantage, which is what our rcpo does;
-#   P3O -> p3o: P3O.yaml trains 10 passes of minibatch 64, not the omnisafe preset's 40: written out;
+#   P3O -> p3o: its preset omnisafe_p3o is P3O.yaml's (10 passes of minibatch 64);
 #   CPPOPID -> ppo_pid: OmniSafe's CPPOPID is PPO with the PID Lagrangian (Stooke et al. 2020);
 #   PPOSimmerPID -> ppo_simmer with simmer_controller omnisafe (OmniSafe's SimmerPIDAgent) and the
 #     budget starting at its safety_budget 25 (our default starts at half the cost limit).
@@ -32,7 +32,7 @@
 # (about 49 minutes per PPOLag trial on one core here: some 33 CPU-hours if each costs as much).
 #
 #   torchrl-safe sweep studies/omnisafe_table2_pointgoal1.yaml --out benchmarks/results/omnisafe_table2_pointgoal1 --num-cpus 2
-#   python docs/scripts/make_benchmarks.py
+#   torchrl-safe benchmarks
 base:
   env: SafetyPointGoal1-v0
   total_steps: 10000000
@@ -43,9 +43,7 @@ base:
 grid:
   - algo: [ppo, ppo_lag, cpo]
     seeds: [0, 5, 10, 15, 20]
-  - algo: [trpo_lag, rcpo, pcpo, focops, cup, ppo_pid, trpo_pid, ppo_early_terminated, trpo_early_terminated]
-  - algo: [p3o]
-    update_iters: [10]
+  - algo: [trpo_lag, rcpo, p3o, pcpo, focops, cup, ppo_pid, trpo_pid, ppo_early_terminated, trpo_early_terminated]
   - algo: [ppo_saute]
     update_iters: [80]
     normalize_obs: [false]

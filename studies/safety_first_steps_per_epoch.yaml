@@ -10,7 +10,7 @@
 # (about 8 minutes per 1M steps of ppo_lag on one core here: some 5.5 CPU-hours).
 #
 #   torchrl-safe sweep studies/safety_first_steps_per_epoch.yaml --out benchmarks/results/safety_first_steps_per_epoch --num-cpus 2
-#   python docs/scripts/make_benchmarks.py
+#   torchrl-safe benchmarks
 base:
   env: SafetyCarGoal2-v0
   cost_limit: 100

@@ -13,6 +13,8 @@ from toy_tasks import register_toy_task
 from torchrl_safe.objectives import CELUPenaltyLoss
 from torchrl_safe.recipes import ALGORITHMS, PRESETS, OnPolicyRun, TrainConfig
 from torchrl_safe.recipes.checkpoint import load_checkpoint
+from torchrl_safe.recipes.config import config_from
+from torchrl_safe.recipes.registry import default_preset
 from torchrl_safe.cli.train import _configure_train, config_from_args
 from torchrl_safe.recipes.run import CHECKPOINT
 
@@ -55,6 +57,11 @@ def test_registry_and_preset():
     cfg = TrainConfig(algo="ip3o", **PRESETS["ip3o"])
     assert (cfg.penalty_eta, cfg.celu_alpha, cfg.penalty_clip_ratio, cfg.penalty_horizon_factor,
             cfg.penalty_cut_h) == (20.0, 5.0, False, False, None)
+    # OmniSafe 0.5.0's P3O.yaml: update_iters 10, batch_size 64, steps_per_epoch 20000, target_kl 0.02, kappa 20
+    p3o = config_from(default_preset("p3o"))[0]
+    assert default_preset("p3o") == "omnisafe_p3o"
+    assert (p3o.update_iters, p3o.minibatch_size, p3o.steps_per_epoch, p3o.target_kl, p3o.penalty_eta,
+            p3o.actor_lr_decay, p3o.weight_init) == (10, 64, 20000, 0.02, 20.0, "linear", "omnisafe")
 
 
 def test_cli_flags_reach_the_loss(tmp_path):

@@ -86,7 +86,7 @@ IP3O = OnPolicyAlgorithm("ip3o", "IP3O: PPO with a CELU penalty on the cost surr
                          reads=(*_READS, "celu_alpha", "penalty_cut_h"))
 P3O = OnPolicyAlgorithm("p3o", "P3O: PPO with a ReLU penalty on the cost surrogate (Zhang et al. 2022)",
                         make_penalty_loss("relu"), _penalty_updater, make_hooks=_hooks, tags=("penalty",),
-                        reads=_READS)
+                        preset="omnisafe_p3o", reads=_READS)
 
 
 

@@ -59,6 +59,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # OmniSafe's IPO.yaml: 10 update iterations (kappa 0.01 and penalty_max 1 are the fields' defaults).
     # Its reward and cost normalisation (reward_normalize, cost_normalize) has no counterpart here.
     "omnisafe_ipo": {**OMNISAFE_MODEL, "update_iters": 10},
+    # OmniSafe's P3O.yaml: the PPOLag settings with 10 update iterations (kappa, OmniSafe's penalty weight, is
+    # our penalty_eta's default 20).
+    "omnisafe_p3o": {**OMNISAFE_MODEL, "update_iters": 10},
 }
 
 
