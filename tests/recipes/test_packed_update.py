@@ -12,6 +12,7 @@ from conftest import tiny_config
 from torchrl_safe.recipes import OnPolicyRun, TrainConfig
 from torchrl_safe.recipes.feedback import ConstraintFeedback
 from torchrl_safe.recipes.fast import FusedPPOUpdater, PackedAdam, PackedMLPs
+from torchrl_safe.recipes.fast.ppo import clip_bounds
 from torchrl_safe.recipes.updaters import PPOUpdater
 
 
@@ -285,3 +286,103 @@ def test_fused_update_follows_the_actor_lr_decay_as_the_loss_module_update_does(
     for a, b in zip(runs[0].loss.parameters(), runs[1].loss.parameters(), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
     assert all(m > 0 for m in moved[0])
+
+
+class StepBefore(FusedPPOUpdater):
+    """`FusedPPOUpdater.step` as it was at 324a9f4: Python-number scalars, a fresh output gradient each step,
+    and the mixed advantage formed per minibatch (what the reworked step must reproduce bit for bit)."""
+
+    @torch.inference_mode()
+    def step(self, data, idx):
+        from torchrl_safe._math import LOG_SQRT_2PI
+        from torchrl_safe.recipes.fast.ppo import surrogate_and_grad
+
+        packed = self.packed
+        minibatch = data.index_select(0, idx)
+        obs, action, log_prob_old, adv, cost_adv, value_target, cost_value_target = (
+            minibatch[:, c] for c in self._columns)
+        out, cache = packed.forward(obs)
+        act_dim, num_costs = packed.out_features[0], packed.out_features[2]
+        log_std = self._log_std
+        inv_scale = (-log_std).exp()
+        z = (action - out[0, :, :act_dim]) * inv_scale
+        z2 = z * z
+        log_weight = (-0.5 * z2 - log_std).sum(-1, keepdim=True) - act_dim * LOG_SQRT_2PI - log_prob_old
+        clipped = log_weight.clamp(*self._clip)
+        value_error = out[1, :, :1] - value_target
+        cost_value_error = out[2, :, :num_costs] - cost_value_target
+        gain, d_gain = surrogate_and_grad(self.loss, log_weight.exp(), clipped.exp(), adv, cost_adv)
+        critic_coeff, cost_critic_coeff = self._critic_coeffs
+        terms = [-gain.mean(), critic_coeff * value_error.square().mean(),
+                 cost_critic_coeff * cost_value_error.square().mean()]
+        l2 = self.loss.critic_l2_coeff
+        if l2:
+            terms.append(l2 * packed.data[1:].square().sum())
+        terms.append((clipped != log_weight).float().mean())
+        d_log_prob = d_gain.mul_(-1.0 / len(obs))
+        grad_out = torch.zeros_like(out)
+        grad_out[0, :, :act_dim] = d_log_prob * z * inv_scale
+        torch.mul(value_error, 2 * critic_coeff / value_error.numel(), out=grad_out[1, :, :1])
+        torch.mul(cost_value_error, 2 * cost_critic_coeff / cost_value_error.numel(), out=grad_out[2, :, :num_costs])
+        packed.backward(grad_out, cache)
+        if l2:
+            packed.grad[1:].add_(packed.data[1:], alpha=2 * l2)
+        torch.sum(d_log_prob * (z2 - 1), 0, out=self._log_std_grad)
+        self.adam.step()
+        return torch.stack(terms)
+
+    def begin_epoch(self, flat):  # the columns as they were: both advantages, side by side
+        self.adam.sync()
+        self._clip = clip_bounds(self.loss)
+        self._critic_coeffs = (float(self.loss.critic_coeff), float(self.loss.cost_critic_coeff))
+        keys = self.loss.tensor_keys
+        columns = [flat.get(k).reshape(flat.numel(), -1) for k in (
+            self.policy_head.in_keys[0], keys.action, keys.sample_log_prob, keys.advantage, keys.cost_advantage,
+            keys.value_target, keys.cost_value_target)]
+        self._columns, start = [], 0
+        for c in columns:
+            self._columns.append(slice(start, start + c.shape[-1]))
+            start += c.shape[-1]
+        return torch.cat(columns, -1)
+
+
+@pytest.mark.parametrize("surrogate, normalization", [("mixed", "sum"), ("pessimistic", "diff")])
+def test_fused_step_is_bit_identical_to_the_step_before_its_rework(surrogate, normalization):
+    """An epoch of several passes (a ragged last minibatch, clipped gradients and ratios, the KL early stop)
+    ends on exactly the parameters, moments and metrics of the step as it was (`StepBefore`)."""
+    from tensordict import TensorDict
+
+    from torchrl_safe.objectives import ClipPPOLagLoss
+    from torchrl_safe.recipes.algorithms.ppo import set_multiplier, shared_loss_kwargs
+    from torchrl_safe.recipes.models import make_actor, make_critic
+
+    def build(cls):
+        torch.manual_seed(0)
+        actor = make_actor(6, 2, (16, 16))
+        critic, cost_critic = make_critic(6, (16, 16)), make_critic(6, (16, 16), out_key="cost_value")
+        cfg = TrainConfig(cost_surrogate=surrogate, penalty_normalization=normalization)
+        loss = ClipPPOLagLoss(actor, critic, cost_critic, num_constraints=1, **shared_loss_kwargs(cfg))
+        opt = torch.optim.Adam([{"params": actor.parameters(), "lr": 3e-4},
+                                {"params": [*critic.parameters(), *cost_critic.parameters()], "lr": 1e-3}])
+        updater = cls.build(loss, actor.module[0], opt, clip_groups=[list(actor.parameters()),
+                            list(critic.parameters()), list(cost_critic.parameters())], update_iters=6,
+                            minibatch_size=16, target_kl=0.002, max_grad_norm=0.3, apply_feedback=set_multiplier(loss))
+        g = torch.Generator().manual_seed(1)
+        with torch.no_grad():
+            batch = loss.actor_network(TensorDict({"observation": torch.randn(90, 6, generator=g)}, [90]))
+            batch.update({k: torch.randn(90, 1, generator=g)
+                          for k in ("advantage", "cost_advantage", "value_target", "cost_value_target")})
+            for p in actor.parameters():  # ratios off 1 (the stored log-probabilities are the old policy's)
+                p.add_(0.2 * torch.randn(p.shape, generator=g))
+            batch.update(actor.module[0](batch.select("observation")))  # the KL starts from 0
+        torch.manual_seed(2)
+        return updater, updater.update(batch, feedback([0.8]))
+
+    (now, metrics_now), (before, metrics_before) = build(FusedPPOUpdater), build(StepBefore)
+    assert type(before) is StepBefore
+    assert 1 < metrics_now["update_iters_done"] < 6, "the KL early stop ends the passes"
+    assert metrics_now == metrics_before  # the same stopping pass, KL and metric values
+    assert torch.equal(now.packed.data, before.packed.data)
+    assert torch.equal(now.adam.exp_avg, before.adam.exp_avg) and torch.equal(now.adam.exp_avg_sq,
+                                                                              before.adam.exp_avg_sq)
+    assert 0 < metrics_now["clip_fraction"] < 1

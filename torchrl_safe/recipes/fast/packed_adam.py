@@ -140,6 +140,7 @@ class PackedAdam:
         # every parameter's "step" is an entry of one tensor: one increment per step for all
         self._step_counts = torch.full((len(slots),), float(self.steps))  # on the CPU, as torch's Adam keeps them
         self._step_count = self._step_counts[:1]
+        self._one = torch.ones((), dtype=self._step_counts.dtype)  # add_(1.0) would wrap the number each step
         for i, ((p, m), (_, v)) in enumerate(slots):
             st = state[p]
             if st:
@@ -164,7 +165,7 @@ class PackedAdam:
         """Clip the packed gradient per member, then one Adam step of every packed parameter."""
         self.clip_()
         self.steps += 1
-        self._step_counts.add_(1.0)
+        self._step_counts.add_(self._one)
         step = self._step_count
         for (data, grad, m, v), lr in self._runs:
             if self.fused_kernel:  # torch's fused CPU Adam: the formulas below in one pass

@@ -33,7 +33,7 @@ from ..updaters.ppo import PPOUpdater, update_metric_names
 from .packed_adam import PackedAdam
 from .packed_mlp import PackedMLPs
 
-__all__ = ["FusedPPOUpdater", "surrogate_and_grad", "clip_bounds"]
+__all__ = ["FusedPPOUpdater", "surrogate_and_grad", "clipped_surrogate_and_grad", "clip_bounds"]
 
 
 def clip_bounds(loss) -> tuple[float, float]:
@@ -44,6 +44,12 @@ def clip_bounds(loss) -> tuple[float, float]:
     else:
         low, high = float(buffers["clip_epsilon_low"]), float(buffers["clip_epsilon_high"])
     return math.log1p(-low), math.log1p(high)
+
+
+def clipped_surrogate_and_grad(ratio, clipped_ratio, adv):
+    """`min(r A, c A)` `[*B, 1]` for one advantage `A` and its derivative in the log-ratio (see `surrogate_and_grad`)."""
+    unclipped, clipped = ratio * adv, clipped_ratio * adv
+    return torch.minimum(unclipped, clipped), (unclipped <= clipped) * unclipped
 
 
 def surrogate_and_grad(loss, ratio, clipped_ratio, reward_adv, cost_adv):
@@ -58,9 +64,7 @@ def surrogate_and_grad(loss, ratio, clipped_ratio, reward_adv, cost_adv):
     the loss's forward.
     """
     if loss.cost_surrogate == "mixed":
-        adv = loss.mixed_advantage(reward_adv, cost_adv)
-        unclipped, clipped = ratio * adv, clipped_ratio * adv
-        return torch.minimum(unclipped, clipped), (unclipped <= clipped) * unclipped
+        return clipped_surrogate_and_grad(ratio, clipped_ratio, loss.mixed_advantage(reward_adv, cost_adv))
     r_unclipped, r_clipped = ratio * reward_adv, clipped_ratio * reward_adv
     c_unclipped, c_clipped = ratio * cost_adv, clipped_ratio * cost_adv
     gain = loss.combine(torch.minimum(r_unclipped, r_clipped), torch.maximum(c_unclipped, c_clipped))
@@ -143,19 +147,46 @@ class FusedPPOUpdater(PPOUpdater):
 
     def begin_epoch(self, flat: TensorDictBase) -> torch.Tensor:
         """Take over the optimiser's state, read the loss's constants, and put the columns the step
-        reads side by side in one `[N, F]` tensor (one gather per minibatch)."""
+        reads side by side in one `[N, F]` tensor (one gather per minibatch).
+
+        With the mixed cost surrogate, the mixed advantage `combine(A_R, A_C)` depends on
+        the samples and the epoch's multiplier only: it is computed here, once for the
+        epoch (elementwise, the same numbers as per minibatch), and stored as one column.
+        """
         self.adam.sync()
         self._clip = clip_bounds(self.loss)
         self._critic_coeffs = (float(self.loss.critic_coeff), float(self.loss.cost_critic_coeff))
         keys = self.loss.tensor_keys
+        self._mixed = self.loss.cost_surrogate == "mixed"
         names = [self.policy_head.in_keys[0], keys.action, keys.sample_log_prob, keys.advantage,
                  keys.cost_advantage, keys.value_target, keys.cost_value_target]
         columns = [flat.get(k).reshape(flat.numel(), -1) for k in names]
+        if self._mixed:
+            columns[3:5] = [self.loss.mixed_advantage(columns[3], columns[4])]
         self._columns, start = [], 0
         for c in columns:
             self._columns.append(slice(start, start + c.shape[-1]))
             start += c.shape[-1]
+        # the step's scalars as 0-dim tensors: an operation with a Python number first wraps it in one
+        act_dim = self.packed.out_features[0]
+        self._consts = {name: torch.tensor(value, dtype=self.packed.data.dtype) for name, value in (
+            ("-0.5", -0.5), ("1", 1.0), ("log_norm", act_dim * LOG_SQRT_2PI), ("critic", self._critic_coeffs[0]),
+            ("cost_critic", self._critic_coeffs[1]))}
+        self._per_size = {}
         return torch.cat(columns, -1)
+
+    def _size_buffers(self, size: int) -> tuple[torch.Tensor, ...]:
+        """For minibatches of `size`: the output gradient buffer (its padding stays 0) and the
+        scales of the policy and critic terms' gradients, made once per size."""
+        if size not in self._per_size:
+            packed, (critic_coeff, cost_critic_coeff) = self.packed, self._critic_coeffs
+            dtype, num_costs = packed.data.dtype, packed.out_features[2]
+            self._per_size[size] = (
+                torch.zeros(packed.members, size, max(packed.out_features), dtype=dtype),
+                torch.tensor(-1.0 / size, dtype=dtype),
+                torch.tensor(2 * critic_coeff / size, dtype=dtype),
+                torch.tensor(2 * cost_critic_coeff / (size * num_costs), dtype=dtype))
+        return self._per_size[size]
 
     @torch.inference_mode()  # no autograd anywhere in the step: skip its bookkeeping (about 10% faster)
     def step(self, data: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -166,10 +197,11 @@ class FusedPPOUpdater(PPOUpdater):
         L2 parameter penalty). The backward pass (Gaussian log-density, then the
         networks) is written out: no autograd graph.
         """
-        loss, packed = self.loss, self.packed
+        loss, packed, const = self.loss, self.packed, self._consts
         minibatch = data.index_select(0, idx)
-        obs, action, log_prob_old, adv, cost_adv, value_target, cost_value_target = (
+        obs, action, log_prob_old, *advantages, value_target, cost_value_target = (
             minibatch[:, c] for c in self._columns)
+        grad_out, d_scale, value_scale, cost_value_scale = self._size_buffers(len(obs))
         out, cache = packed.forward(obs)
         act_dim, num_costs = packed.out_features[0], packed.out_features[2]
         loc = out[0, :, :act_dim]
@@ -177,32 +209,33 @@ class FusedPPOUpdater(PPOUpdater):
         inv_scale = (-log_std).exp()
         z = (action - loc) * inv_scale
         z2 = z * z
-        log_prob = (-0.5 * z2 - log_std).sum(-1, keepdim=True) - act_dim * LOG_SQRT_2PI
+        log_prob = (z2 * const["-0.5"] - log_std).sum(-1, keepdim=True) - const["log_norm"]
         log_weight = log_prob - log_prob_old
         clipped = log_weight.clamp(*self._clip)
         ratio, clipped_ratio = log_weight.exp(), clipped.exp()
         value_error = out[1, :, :1] - value_target
         cost_value_error = out[2, :, :num_costs] - cost_value_target
-        gain, d_gain = surrogate_and_grad(loss, ratio, clipped_ratio, adv, cost_adv)
-        critic_coeff, cost_critic_coeff = self._critic_coeffs
+        if self._mixed:  # the column holds the mixed advantage
+            gain, d_gain = clipped_surrogate_and_grad(ratio, clipped_ratio, advantages[0])
+        else:
+            gain, d_gain = surrogate_and_grad(loss, ratio, clipped_ratio, *advantages)
         terms = [
             -gain.mean(),
-            critic_coeff * value_error.square().mean(),
-            cost_critic_coeff * cost_value_error.square().mean(),
+            value_error.square().mean() * const["critic"],
+            cost_value_error.square().mean() * const["cost_critic"],
         ]
         l2 = loss.critic_l2_coeff
         if l2:  # l2 * sum(theta^2) over the critics: their rows of the packed buffer (the padding is 0)
             terms.append(l2 * packed.data[1:].square().sum())
         terms.append((clipped != log_weight).float().mean())  # the clip fraction
         # the chain rule, written out: loss terms -> log-density -> (loc, log std) and the values
-        d_log_prob = d_gain.mul_(-1.0 / len(obs))
-        grad_out = torch.zeros_like(out)
-        grad_out[0, :, :act_dim] = d_log_prob * z * inv_scale  # d log N(a; loc, s) / d loc = z / s
-        torch.mul(value_error, 2 * critic_coeff / value_error.numel(), out=grad_out[1, :, :1])
-        torch.mul(cost_value_error, 2 * cost_critic_coeff / cost_value_error.numel(), out=grad_out[2, :, :num_costs])
+        d_log_prob = d_gain.mul_(d_scale)
+        torch.mul(d_log_prob * z, inv_scale, out=grad_out[0, :, :act_dim])  # d log N(a; loc, s) / d loc = z / s
+        torch.mul(value_error, value_scale, out=grad_out[1, :, :1])
+        torch.mul(cost_value_error, cost_value_scale, out=grad_out[2, :, :num_costs])
         packed.backward(grad_out, cache)
         if l2:
             packed.grad[1:].add_(packed.data[1:], alpha=2 * l2)
-        torch.sum(d_log_prob * (z2 - 1), 0, out=self._log_std_grad)  # d / d log s = z^2 - 1
+        torch.sum(d_log_prob * (z2 - const["1"]), 0, out=self._log_std_grad)  # d / d log s = z^2 - 1
         self.adam.step()
         return torch.stack(terms)
