@@ -171,7 +171,7 @@ class FusedPPOUpdater(PPOUpdater):
         act_dim = self.packed.out_features[0]
         self._consts = {name: torch.tensor(value, dtype=self.packed.data.dtype) for name, value in (
             ("-0.5", -0.5), ("1", 1.0), ("log_norm", act_dim * LOG_SQRT_2PI), ("critic", self._critic_coeffs[0]),
-            ("cost_critic", self._critic_coeffs[1]))}
+            ("cost_critic", self._critic_coeffs[1]), ("critic_l2", self.loss.critic_l2_coeff))}
         self._per_size = {}
         return torch.cat(columns, -1)
 
@@ -226,7 +226,7 @@ class FusedPPOUpdater(PPOUpdater):
         ]
         l2 = loss.critic_l2_coeff
         if l2:  # l2 * sum(theta^2) over the critics: their rows of the packed buffer (the padding is 0)
-            terms.append(l2 * packed.data[1:].square().sum())
+            terms.append(packed.data[1:].square().sum() * const["critic_l2"])
         terms.append((clipped != log_weight).float().mean())  # the clip fraction
         # the chain rule, written out: loss terms -> log-density -> (loc, log std) and the values
         d_log_prob = d_gain.mul_(d_scale)
