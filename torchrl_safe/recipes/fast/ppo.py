@@ -47,7 +47,8 @@ def clip_bounds(loss) -> tuple[float, float]:
 
 
 def clipped_surrogate_and_grad(ratio, clipped_ratio, adv):
-    """`min(r A, c A)` `[*B, 1]` for one advantage `A` and its derivative in the log-ratio (see `surrogate_and_grad`)."""
+    """`min(r A, c A)` `[*B, 1]` for one advantage `A`, and its derivative in the log-ratio
+    (see `surrogate_and_grad`)."""
     unclipped, clipped = ratio * adv, clipped_ratio * adv
     return torch.minimum(unclipped, clipped), (unclipped <= clipped) * unclipped
 
@@ -182,7 +183,7 @@ class FusedPPOUpdater(PPOUpdater):
             packed, (critic_coeff, cost_critic_coeff) = self.packed, self._critic_coeffs
             dtype, num_costs = packed.data.dtype, packed.out_features[2]
             self._per_size[size] = (
-                torch.zeros(packed.members, size, max(packed.out_features), dtype=dtype),
+                torch.zeros(packed.members, size, max(packed.out_features), dtype=dtype, device=packed.data.device),
                 torch.tensor(-1.0 / size, dtype=dtype),
                 torch.tensor(2 * critic_coeff / size, dtype=dtype),
                 torch.tensor(2 * cost_critic_coeff / (size * num_costs), dtype=dtype))
