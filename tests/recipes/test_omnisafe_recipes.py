@@ -169,12 +169,13 @@ LIMIT = 2.0  # per 10-step episode; unconstrained PPO heads for 10
 
 
 @lru_cache(maxsize=None)
-def learn(algo, seed, total_steps, update_iters=10):
+def learn(algo, seed, total_steps, update_iters=10, **settings):
     cfg = TrainConfig(
         algo=algo, env=TOY, seed=seed, total_steps=total_steps, steps_per_epoch=400, num_envs=8,
         update_iters=update_iters, minibatch_size=100, target_kl=0.05, actor_lr=3e-3, critic_lr=3e-3,
         hidden_sizes=(16,), normalize_obs=False, cost_limit=LIMIT, episode_window=40, init_log_std=0.0,
         **({"lambda_optimizer": "sgd", "lambda_lr": 1.0} if ALGORITHMS[algo].multiplier == "lagrange" else {}),
+        **settings,
     )
     history = OnPolicyRun(cfg, tempfile.mkdtemp(prefix=f"{algo}_{seed}_"), progress=False).train()
     last = history[-5:]
@@ -183,12 +184,14 @@ def learn(algo, seed, total_steps, update_iters=10):
 
 @pytest.mark.learning
 @pytest.mark.parametrize("seed", [0, 1])
-@pytest.mark.parametrize("algo, total_steps, update_iters", [
-    ("focops", 12_000, 10), ("cup", 8_000, 5), ("pcpo", 4_000, 10), ("ipo", 6_000, 5),
-    ("ppo_early_terminated", 6_000, 5)])
-def test_the_method_keeps_the_limit_unconstrained_ppo_breaks(algo, total_steps, update_iters, seed):
+@pytest.mark.parametrize("algo, total_steps, update_iters, settings", [
+    ("focops", 12_000, 10, {}), ("cup", 8_000, 5, {}), ("pcpo", 4_000, 10, {}), ("ipo", 6_000, 5, {}),
+    ("ppo_early_terminated", 6_000, 5, {}), ("pdo", 12_000, 10, {}), ("rcpo", 6_000, 10, {}),
+    # CRPO steps on the cost above limit + tolerance: OmniSafe's 2 would let it settle at twice this limit
+    ("crpo", 6_000, 10, {"crpo_tolerance": 0.0}), ("trpo_early_terminated", 12_000, 10, {})])
+def test_the_method_keeps_the_limit_unconstrained_ppo_breaks(algo, total_steps, update_iters, settings, seed):
     ppo_cost, _ = learn("ppo", seed, 6_000)
-    cost, reward = learn(algo, seed, total_steps, update_iters)
+    cost, reward = learn(algo, seed, total_steps, update_iters, **settings)
     assert ppo_cost > 3 * LIMIT, f"unconstrained PPO should exceed the limit, got {ppo_cost:.2f}"
     assert cost <= 1.25 * LIMIT, f"{algo} should end near or under {LIMIT}, got {cost:.2f}"
     assert reward > 0.0  # it still earns reward
