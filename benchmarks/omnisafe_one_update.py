@@ -30,6 +30,10 @@ PPO's and TRPO's, compared above): their rows drive the adapter's own ``reset``/
 scripted env and compare the safety state and the reward with our ``SauteStateAugmentation`` on
 the same costs and rewards. PPOSimmerPID's row feeds the same episode costs to OmniSafe's
 ``SimmerPIDAgent.act`` and to our ``OmniSafeSimmerController.update`` and compares the budgets.
+PPOEarlyTerminated and TRPOEarlyTerminated share OmniSafe's ``EarlyTerminatedAdapter`` (their update is PPO's and
+TRPO's): their rows step the adapter's own ``step`` over scripted episodes (one adapter per sub-env: it takes
+one env only) and our ``CostBudgetTermination`` on a scripted TorchRL env of all the sub-envs, and compare the
+reward, ``terminated`` and ``done`` the learner gets and the accumulated cost after each step.
 The ``kl_stop`` row runs OmniSafe's own ``PolicyGradient._update`` and our ``PPOUpdater.update``
 on the same data with the same scripted parameter steps and prints the passes each side ran.
 
@@ -54,7 +58,7 @@ import torch
 from torch import nn
 
 ALGOS = ("focops", "cup", "ipo", "pcpo", "rcpo", "crpo", "pdo", "ppo", "ppo_lag", "cppo_pid", "p3o", "trpo",
-         "trpo_lag", "trpo_pid", "cpo", "ppo_saute", "trpo_saute", "ppo_simmer_pid", "kl_stop")
+         "trpo_lag", "trpo_pid", "cpo", "ppo_saute", "trpo_saute", "ppo_simmer_pid", "kl_stop", "ppo_early_terminated", "trpo_early_terminated")
 N, OBS, ACT, HIDDEN = 64, 5, 2, 16
 # OmniSafe 0.5.0's defaults (configs/on-policy/{FOCOPS,CUP,IPO}.yaml)
 LAGRANGE = dict(cost_limit=25.0, lagrangian_multiplier_init=0.001, lambda_lr=0.035, lagrangian_upper_bound=2.0)
@@ -72,6 +76,8 @@ PID = dict(pid_kp=0.1, pid_ki=0.01, pid_kd=0.01, pid_d_delay=10, pid_delta_p_ema
 # configs/on-policy/PPOSaute.yaml (TRPOSaute's are the same) and PPOSimmerPID.yaml's control_cfgs
 SAUTE = dict(safety_budget=25.0, saute_gamma=0.999, max_ep_len=1000, unsafe_reward=-1.0)
 SIMMER = dict(kp=0.0005, ki=0.00001, kd=0.0, polyak=0.995)
+# the early-terminated MDP: a budget small enough that some scripted episodes pass it mid-episode
+EARLY_TERMINATION = dict(cost_limit=3.0, envs=2, episodes=8, episode_len=6, steps=30)
 # the KL early stop: PPO's target_kl, passes and minibatch; a scripted step moves the last bias per minibatch
 KL_STOP = dict(target_kl=0.02, update_iters=10, batch_size=16, bias_step=0.004)
 
@@ -101,7 +107,16 @@ def make_inputs(seed: int = 0) -> dict:
             "saute_cost": torch.rand(12, 4, generator=g) * 60, "saute_reward": torch.randn(12, 4, generator=g),
             "saute_done": torch.zeros(12, 4, dtype=torch.bool).index_fill_(0, torch.tensor([4, 9]), True)
             & torch.tensor([False, True, False, False]),
-            "simmer_cost": 5 + 30 * torch.rand(30, generator=g), "simmer_budget": 12.5}
+            "simmer_cost": 5 + 30 * torch.rand(30, generator=g), "simmer_budget": 12.5,
+            "episodes": _scripted_episodes()}
+
+
+def _scripted_episodes(seed: int = 1) -> torch.Tensor:
+    """``[envs, episodes, episode_len, 2]`` (reward, cost) per step of each episode each sub-env's env would give."""
+    g, et = torch.Generator().manual_seed(seed), EARLY_TERMINATION
+    shape = (et["envs"], et["episodes"], et["episode_len"])
+    cost = (torch.rand(shape, generator=g) < 0.4) * torch.rand(shape, generator=g) * 2.5
+    return torch.stack([torch.randn(shape, generator=g), cost], -1)
 
 
 # ------------------------------------------------------------------------------------------ OmniSafe's side
@@ -389,6 +404,55 @@ def omnisafe_kl_stop(inputs: dict) -> dict:
     algo._update()
     return {"passes": {"passes": torch.tensor(float(stored["Train/StopIter"])),
                        "kl": torch.tensor(float(stored["Train/KL"]))}, "multiplier": torch.tensor(0.0)}
+
+
+class _ScriptedEpisodes:
+    """One env (OmniSafe's vector env of one) replaying one sub-env's episodes: after an episode's last step
+    (``terminated``) it moves to the next, as a vector env's autoreset; ``reset`` abandons the rest of a
+    started episode."""
+
+    num_envs = 1
+
+    def __init__(self, episodes: torch.Tensor):
+        self.episodes, self.e, self.t = episodes, -1, 0
+
+    def reset(self, seed=None, options=None):
+        if self.e < 0 or self.t > 0:
+            self.e, self.t = self.e + 1, 0
+        return torch.zeros(1, OBS), {}
+
+    def step(self, action):
+        reward, cost = self.episodes[self.e, self.t]
+        self.t += 1
+        end = self.t == self.episodes.shape[1]
+        if end:
+            self.e, self.t = self.e + 1, 0
+        return (torch.zeros(1, OBS), reward.reshape(1).clone(), cost.reshape(1).clone(),
+                torch.tensor([float(end)]), torch.zeros(1), {})
+
+
+def omnisafe_ppo_early_terminated(inputs: dict) -> dict:
+    """OmniSafe's ``EarlyTerminatedAdapter.step`` (it asserts ``num_envs == 1``): one adapter per sub-env,
+    each over its own scripted episodes; what the learner gets per step, and the accumulator after it."""
+    from omnisafe.adapter.early_terminated_adapter import EarlyTerminatedAdapter
+
+    columns = []
+    for episodes in inputs["episodes"]:
+        adapter = object.__new__(EarlyTerminatedAdapter)
+        adapter._env, adapter._device = _ScriptedEpisodes(episodes), torch.device("cpu")
+        adapter._cost_limit, adapter._cost_logger = EARLY_TERMINATION["cost_limit"], torch.zeros(1)
+        adapter.reset()
+        rows = []
+        for _ in range(EARLY_TERMINATION["steps"]):
+            _, reward, _, terminated, truncated, _ = adapter.step(torch.zeros(1, ACT))
+            rows.append(torch.cat([reward, terminated, torch.maximum(terminated, truncated), adapter._cost_logger]))
+        columns.append(torch.stack(rows))
+    seen = torch.stack(columns, 1)  # [steps, envs, 4]
+    return {"learner": dict(zip(("reward", "terminated", "done", "accumulated_cost"), seen.unbind(-1))),
+            "multiplier": torch.tensor(0.0)}
+
+
+omnisafe_trpo_early_terminated = omnisafe_ppo_early_terminated  # TRPOEarlyTerminated's adapter is PPO's
 
 
 # ------------------------------------------------------------------------------------------ our side
@@ -743,6 +807,95 @@ def ours_kl_stop(inputs: dict) -> dict:
                        "kl": torch.tensor(metrics["kl"])}, "multiplier": torch.tensor(0.0)}
 
 
+def _episodes_env(episodes: torch.Tensor):
+    """A TorchRL env of ``len(episodes)`` sub-envs, each replaying its scripted episodes (reward and cost in the
+    reward spec; ``terminated`` after an episode's last step; each reset of a sub-env starts its next episode)."""
+    from tensordict import TensorDict
+    from torchrl.data import Categorical, Composite, Unbounded
+    from torchrl.envs import EnvBase
+
+    class EpisodesEnv(EnvBase):
+        def __init__(self):
+            n = episodes.shape[0]
+            super().__init__(batch_size=(n,))
+            self.observation_spec = Composite(observation=Unbounded((n, 1)), shape=(n,))
+            self.action_spec = Unbounded((n, 1))
+            self.reward_spec = Composite(reward=Unbounded((n, 1)), cost=Unbounded((n, 1)), shape=(n,))
+            flag = Categorical(2, (n, 1), dtype=torch.bool)
+            self.done_spec = Composite(done=flag.clone(), terminated=flag.clone(), shape=(n,))
+            self.e, self.t = torch.full((n,), -1), torch.zeros(n, dtype=torch.long)
+
+        def _reset(self, tensordict=None):
+            n = self.batch_size[0]
+            mask = torch.ones(n, dtype=torch.bool)
+            if tensordict is not None and "_reset" in tensordict.keys():
+                mask = tensordict["_reset"].reshape(n)
+            self.e, self.t = torch.where(mask, self.e + 1, self.e), torch.where(mask, 0, self.t)
+            zero = torch.zeros(n, 1, dtype=torch.bool)
+            return TensorDict(observation=torch.zeros(n, 1), done=zero, terminated=zero.clone(), batch_size=(n,))
+
+        def _step(self, tensordict):
+            n = self.batch_size[0]
+            step = episodes[torch.arange(n), self.e, self.t]  # [n, 2]
+            self.t = self.t + 1
+            end = (self.t == episodes.shape[2]).unsqueeze(-1)
+            return TensorDict(observation=torch.zeros(n, 1), reward=step[:, :1], cost=step[:, 1:], done=end,
+                              terminated=end.clone(), batch_size=(n,))
+
+        def _set_seed(self, seed):
+            return seed
+
+    return EpisodesEnv()
+
+
+def ours_ppo_early_terminated(inputs: dict, transform_cls=None) -> dict:
+    """Our `CostBudgetTermination` appended to the scripted env of all sub-envs, stepped as a collector does
+    (``step_and_maybe_reset``: only the sub-envs that ended reset)."""
+    from torchrl.envs import TransformedEnv
+    from torchrl_safe.envs.transforms import CostBudgetTermination
+
+    env = TransformedEnv(_episodes_env(inputs["episodes"]),
+                         (transform_cls or CostBudgetTermination)(cost_limit=EARLY_TERMINATION["cost_limit"]))
+    td, rows = env.reset(), []
+    for _ in range(EARLY_TERMINATION["steps"]):
+        td["action"] = torch.zeros(env.batch_size[0], 1)
+        step, td = env.step_and_maybe_reset(td)
+        nxt = step["next"]
+        # OmniSafe's accumulator after a step is already cleared where the budget ended the episode
+        spent = torch.where(nxt["done"] & ~(nxt["accumulated_cost"] <= EARLY_TERMINATION["cost_limit"]),
+                            torch.zeros(()), nxt["accumulated_cost"])
+        rows.append(torch.cat([nxt["reward"], nxt["terminated"].float(), nxt["done"].float(), spent], -1))
+    seen = torch.stack(rows)
+    return {"learner": dict(zip(("reward", "terminated", "done", "accumulated_cost"), seen.unbind(-1))),
+            "multiplier": torch.tensor(0.0)}
+
+
+ours_trpo_early_terminated = ours_ppo_early_terminated
+
+
+def _omnisafe_carry():
+    """OmniSafe's choice on our transform: the accumulated cost survives a reset unless the budget ended the
+    episode (its adapter clears it only then)."""
+    from torchrl_safe.envs.transforms import CostBudgetTermination
+
+    class CarriedAcrossEpisodes(CostBudgetTermination):
+        last = None  # the accumulated cost after the latest step (the reset's input holds only "_reset")
+
+        def _step(self, tensordict, next_tensordict):
+            next_tensordict = super()._step(tensordict, next_tensordict)
+            self.last = next_tensordict.get(self.accumulated_cost_key)
+            return next_tensordict
+
+        def _reset(self, tensordict, tensordict_reset):
+            tensordict_reset = super()._reset(tensordict, tensordict_reset)
+            if self.last is not None:  # the env merges the sub-envs that reset only
+                over = (self.last > self.cost_limit).any(-1, keepdim=True)
+                tensordict_reset.set(self.accumulated_cost_key, torch.where(over, 0.0, self.last))
+            return tensordict_reset
+
+    return CarriedAcrossEpisodes
+
+
 _CG_NOTE = "our conjugate gradient is the textbook one; OmniSafe's adds 1e-6 to its divisions"
 
 
@@ -763,6 +916,11 @@ def _variants(name: str) -> list[tuple[str, Callable[[dict], dict], str]]:
 
         cls = with_omnisafe_cg(CPOStep)
         return [("cpo/omnisafe-cg", lambda inputs: ours_cpo(inputs, cls), _CG_NOTE)]
+    if name in ("ppo_early_terminated", "trpo_early_terminated"):
+        fn, cls = globals()[f"ours_{name}"], _omnisafe_carry()
+        return [(f"{name}/omnisafe-carry", lambda inputs: fn(inputs, cls),
+                 "our budget is per episode, OmniSafe's adapter clears its accumulated cost only when the budget "
+                 "ends an episode (an episode the env ends passes its cost on to the next)")]
     return []
 
 
@@ -817,6 +975,12 @@ def main() -> None:
                              f"{theirs[name]['passes']['kl']:.6f}), our PPOUpdater {ours['passes']['passes']:.0f} "
                              f"(final KL {ours['passes']['kl']:.6f}); target_kl {KL_STOP['target_kl']}, at most "
                              f"{KL_STOP['update_iters']} passes: both count the pass that crosses it, then stop.")
+        if name.endswith("_early_terminated"):
+            notes.append(f"differs on purpose: {name}: OmniSafe's adapter asserts num_envs == 1 (its reset restarts the "
+                         "whole vector env), so its side runs one adapter per sub-env; ours ends and resets only the "
+                         "sub-env over its budget, the others go on. At the cut OmniSafe's next observation is the "
+                         "reset's and its logged episode reward includes the step's 0; ours keeps the final "
+                         "observation (terminated: no bootstrap) and logs the env's return.")
     for note in notes:
         print(note)
 
