@@ -17,7 +17,9 @@ Run it in torchrl_safe's environment; it runs OmniSafe's side in ``--anchor``'s 
 For the second-order methods (PCPO, RCPO's natural step, CRPO's TRPO step) both sides take one
 actor update on the on-policy batch (``logp`` is the current policy's) and the script compares the
 change of every parameter and the multiplier (RCPO), or the number of cost steps (CRPO); for PDO it
-compares the loss, its gradient and the multiplier. Where we differ on purpose (PCPO's reward step;
+compares the loss, its gradient and the multiplier, and the ``pdo_kl`` row runs OmniSafe's own ``PDO._update`` and
+our ``PPOUpdater`` on ``PDOLoss`` over a 20,000-sample epoch in the same minibatch order and prints the passes and
+the KL after them (PDO's first pass overshoots ``target_kl`` on both sides). Where we differ on purpose (PCPO's reward step;
 the conjugate gradient, textbook here, with a 1e-6 regulariser in OmniSafe), a second row takes
 OmniSafe's choice on our machinery (a subclass overriding one method), and the script says so.
 OmniSafe's KL averages the action's dimensions where ours, by default, sums them: our side runs
@@ -58,7 +60,7 @@ import torch
 from torch import nn
 
 ALGOS = ("focops", "cup", "ipo", "pcpo", "rcpo", "crpo", "pdo", "ppo", "ppo_lag", "cppo_pid", "p3o", "trpo",
-         "trpo_lag", "trpo_pid", "cpo", "ppo_saute", "trpo_saute", "ppo_simmer_pid", "kl_stop", "ppo_early_terminated", "trpo_early_terminated")
+         "trpo_lag", "trpo_pid", "cpo", "ppo_saute", "trpo_saute", "ppo_simmer_pid", "kl_stop", "ppo_early_terminated", "trpo_early_terminated", "pdo_kl")
 N, OBS, ACT, HIDDEN = 64, 5, 2, 16
 # OmniSafe 0.5.0's defaults (configs/on-policy/{FOCOPS,CUP,IPO}.yaml)
 LAGRANGE = dict(cost_limit=25.0, lagrangian_multiplier_init=0.001, lambda_lr=0.035, lagrangian_upper_bound=2.0)
@@ -80,6 +82,10 @@ SIMMER = dict(kp=0.0005, ki=0.00001, kd=0.0, polyak=0.995)
 EARLY_TERMINATION = dict(cost_limit=3.0, envs=2, episodes=8, episode_len=6, steps=30)
 # the KL early stop: PPO's target_kl, passes and minibatch; a scripted step moves the last bias per minibatch
 KL_STOP = dict(target_kl=0.02, update_iters=10, batch_size=16, bias_step=0.004)
+# PDO's first pass at PDO.yaml's settings on SafetyPointGoal1's sizes (60-dim obs, 64x64 actor): 20,000 samples
+# in minibatches of 64, Adam at 3e-4, max_grad_norm 40, the KL checked after each pass (target 0.02)
+PDO_KL = dict(samples=20_000, obs=60, hidden=64, batch_size=64, actor_lr=3e-4, max_grad_norm=40.0, target_kl=0.02,
+              update_iters=40)
 
 
 def make_inputs(seed: int = 0) -> dict:
@@ -108,7 +114,30 @@ def make_inputs(seed: int = 0) -> dict:
             "saute_done": torch.zeros(12, 4, dtype=torch.bool).index_fill_(0, torch.tensor([4, 9]), True)
             & torch.tensor([False, True, False, False]),
             "simmer_cost": 5 + 30 * torch.rand(30, generator=g), "simmer_budget": 12.5,
-            "episodes": _scripted_episodes()}
+            "episodes": _scripted_episodes(), "pdo_kl": _pdo_kl_inputs()}
+
+
+def _pdo_kl_inputs(seed: int = 2) -> dict:
+    """An on-policy epoch (the actions drawn from the current policy) whose advantages depend on the observation,
+    as a task's do, standardised as OmniSafe's buffer leaves them; the minibatch order of each pass."""
+    g, k = torch.Generator().manual_seed(seed), PDO_KL
+    sizes = [k["obs"], k["hidden"], k["hidden"], ACT]
+    weights = {}
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):  # torch's Linear rule, OmniSafe's kaiming_uniform
+        weights[f"mean.{2 * i}.weight"] = (torch.rand(b, a, generator=g) * 2 - 1) / a**0.5
+        weights[f"mean.{2 * i}.bias"] = (torch.rand(b, generator=g) * 2 - 1) / a**0.5
+    weights["log_std"] = torch.zeros(ACT)
+    obs = torch.randn(k["samples"], k["obs"], generator=g)
+    mean = OurGaussianActor.from_weights(weights).mean(obs).detach()
+    act = mean + torch.randn(mean.shape, generator=g)
+    logp = torch.distributions.Normal(mean, 1.0).log_prob(act).sum(-1)
+    direction = torch.randn(k["obs"], ACT, generator=g)
+    adv_r = ((act - mean) * (obs @ direction)).sum(-1) + torch.randn(k["samples"], generator=g)
+    adv_c = (act - mean)[:, 0] * obs[:, 0] + torch.randn(k["samples"], generator=g)
+    order = [torch.randperm(k["samples"], generator=g) for _ in range(k["update_iters"])]
+    return {"weights": weights, "obs": obs, "act": act, "logp": logp, "old_mean": mean, "old_std": torch.ones_like(mean),
+            "adv_r": (adv_r - adv_r.mean()) / adv_r.std(), "adv_c": adv_c - adv_c.mean(), "nu": 0.001,
+            "ep_cost": 31.0, "order": order}
 
 
 def _scripted_episodes(seed: int = 1) -> torch.Tensor:
@@ -126,7 +155,8 @@ def _omnisafe_instance(cls, algo_cfgs: dict, inputs: dict, ep_cost: float, lagra
     from omnisafe.common.lagrange import Lagrange
     from omnisafe.models.actor.gaussian_learning_actor import GaussianLearningActor
 
-    actor = GaussianLearningActor(Box(-1, 1, (OBS,)), Box(-1, 1, (ACT,)), [HIDDEN, HIDDEN], activation="tanh")
+    hidden, obs = inputs["weights"]["mean.0.weight"].shape
+    actor = GaussianLearningActor(Box(-1, 1, (obs,)), Box(-1, 1, (ACT,)), [hidden, hidden], activation="tanh")
     actor.load_state_dict(inputs["weights"])
     algo = object.__new__(cls)
     algo._actor_critic = SimpleNamespace(actor=actor)
@@ -455,19 +485,54 @@ def omnisafe_ppo_early_terminated(inputs: dict) -> dict:
 omnisafe_trpo_early_terminated = omnisafe_ppo_early_terminated  # TRPOEarlyTerminated's adapter is PPO's
 
 
+def omnisafe_pdo_kl(inputs: dict) -> dict:
+    """OmniSafe's own ``PDO._update`` (the multiplier, then ``PolicyGradient._update``: Adam steps of the actor over
+    minibatch passes, the KL on the whole epoch after each pass) with PDO.yaml's settings; the minibatches in the
+    given order (its ``DataLoader`` replaced by one that takes it) and no critic steps."""
+    import omnisafe.algorithms.on_policy.base.policy_gradient as pg
+    from omnisafe.algorithms.on_policy.naive_lagrange.pdo import PDO as OmniPDO
+    from omnisafe.common.lagrange import Lagrange
+
+    data, k = inputs["pdo_kl"], PDO_KL
+    cfgs = dict(update_iters=k["update_iters"], batch_size=k["batch_size"], target_kl=k["target_kl"],
+                kl_early_stop=True, use_cost=True, use_max_grad_norm=True, max_grad_norm=k["max_grad_norm"])
+    algo, actor, stored = _omnisafe_instance(OmniPDO, cfgs, data, data["ep_cost"], lagrange=False)
+    algo._lagrange = Lagrange(lambda_optimizer="Adam", **dict(DUAL, lagrangian_multiplier_init=data["nu"]))
+    algo._actor_critic.actor_optimizer = torch.optim.Adam(actor.parameters(), lr=k["actor_lr"])
+    algo._logger.log = lambda *args, **kwargs: None
+    zeros = torch.zeros(k["samples"])
+    algo._buf = SimpleNamespace(get=lambda: {"obs": data["obs"], "act": data["act"], "logp": data["logp"],
+                                             "target_value_r": zeros, "target_value_c": zeros,
+                                             "adv_r": data["adv_r"], "adv_c": data["adv_c"]})
+    algo._update_reward_critic = algo._update_cost_critic = lambda *args: None
+    passes = iter(data["order"])
+
+    def in_order(dataset, batch_size, shuffle):
+        return [dataset[idx] for idx in next(passes).split(batch_size)]
+
+    pg.DataLoader, loader = in_order, pg.DataLoader
+    try:
+        algo._update()
+    finally:
+        pg.DataLoader = loader
+    return {"passes": {"passes": torch.tensor(float(stored["Train/StopIter"])),
+                       "kl": torch.tensor(float(stored["Train/KL"]))},
+            "multiplier": torch.as_tensor(float(algo._lagrange.lagrangian_multiplier))}
+
+
 # ------------------------------------------------------------------------------------------ our side
 class OurGaussianActor(nn.Module):
     """OmniSafe's Gaussian actor as a TorchRL module: ``obs -> (loc, scale)``, with the same parameter names."""
 
-    def __init__(self):
+    def __init__(self, obs: int = OBS, hidden: int = HIDDEN):
         super().__init__()
-        self.mean = nn.Sequential(nn.Linear(OBS, HIDDEN), nn.Tanh(), nn.Linear(HIDDEN, HIDDEN), nn.Tanh(),
-                                  nn.Linear(HIDDEN, ACT))
+        self.mean = nn.Sequential(nn.Linear(obs, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(),
+                                  nn.Linear(hidden, ACT))
         self.log_std = nn.Parameter(torch.zeros(ACT))
 
     @classmethod
     def from_weights(cls, weights: dict) -> "OurGaussianActor":
-        module = cls()
+        module = cls(*weights["mean.0.weight"].shape[::-1])
         module.load_state_dict(weights)
         return module
 
@@ -489,10 +554,11 @@ def _our_actor(inputs: dict):
 def _our_batch(inputs: dict):
     from tensordict import TensorDict
 
+    n = len(inputs["obs"])
     return TensorDict({"observation": inputs["obs"], "action": inputs["act"], "action_log_prob": inputs["logp"],
                        "loc": inputs["old_mean"], "scale": inputs["old_std"],
                        "advantage": inputs["adv_r"].unsqueeze(-1), "cost_advantage": inputs["adv_c"].unsqueeze(-1),
-                       "value_target": torch.zeros(N, 1), "cost_value_target": torch.zeros(N, 1)}, [N])
+                       "value_target": torch.zeros(n, 1), "cost_value_target": torch.zeros(n, 1)}, [n])
 
 
 def _critics():
@@ -896,6 +962,38 @@ def _omnisafe_carry():
     return CarriedAcrossEpisodes
 
 
+def ours_pdo_kl(inputs: dict) -> dict:
+    """Our `PPOUpdater.update` on `PDOLoss` (the recipe's `pdo`), Adam on the actor, the minibatches in the same
+    order as OmniSafe's side."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import ValueOperator
+    from torchrl_safe.lagrange import LagrangeMultiplier
+    from torchrl_safe.objectives import PDOLoss
+    from torchrl_safe.recipes.updaters import PPOUpdater
+
+    data, k = inputs["pdo_kl"], PDO_KL
+    actor, net = _our_actor(data)
+    head = TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"])
+    batch = _our_batch(data)
+    passes = iter([idx for order in data["order"] for idx in order.split(k["batch_size"])])
+
+    class InOrder(PPOUpdater):
+        def step(self, minibatches, idx):
+            return super().step(minibatches, next(passes))
+
+    critics = (ValueOperator(nn.Linear(k["obs"], 1), in_keys=["observation"]),
+               ValueOperator(nn.Linear(k["obs"], 1), in_keys=["observation"], out_keys=["cost_value"]))
+    loss = PDOLoss(actor, *critics, **RAW)
+    nu = LagrangeMultiplier(cost_limit=DUAL["cost_limit"], init=data["nu"], lr=DUAL["lambda_lr"],
+                            upper_bound=None).update(data["ep_cost"])
+    updater = InOrder(loss, head, torch.optim.Adam(net.parameters(), lr=k["actor_lr"]), [list(net.parameters())],
+                      apply_feedback=lambda f: loss.set_multiplier(nu), update_iters=k["update_iters"],
+                      minibatch_size=k["batch_size"], target_kl=k["target_kl"], max_grad_norm=k["max_grad_norm"])
+    metrics = updater.update(batch, None)
+    return {"passes": {"passes": torch.tensor(float(metrics["update_iters_done"])), "kl": torch.tensor(metrics["kl"])},
+            "multiplier": nu.reshape(())}
+
+
 _CG_NOTE = "our conjugate gradient is the textbook one; OmniSafe's adds 1e-6 to its divisions"
 
 
@@ -970,7 +1068,13 @@ def main() -> None:
             ours = fn(inputs)
             print(f"{row:<26} {_size(theirs[name]):>20.8f} {_size(ours):>14.8f} "
                   f"{theirs[name]['multiplier'].item():>11.6f} {worst_difference(theirs[name], ours):>13.3e}")
-            if "passes" in ours:
+            if name == "pdo_kl":
+                notes.append(f"pdo_kl: OmniSafe's PDO._update ran {theirs[name]['passes']['passes']:.0f} pass(es), KL "
+                             f"{theirs[name]['passes']['kl']:.4f} after it; ours {ours['passes']['passes']:.0f}, KL "
+                             f"{ours['passes']['kl']:.4f} (target_kl {PDO_KL['target_kl']}): both look at the KL only "
+                             f"after a whole pass ({PDO_KL['samples'] // PDO_KL['batch_size'] + 1} unclipped Adam "
+                             "steps here), so the first pass can overshoot the target many times over.")
+            if name == "kl_stop":
                 notes.append(f"kl_stop: OmniSafe's _update ran {theirs[name]['passes']['passes']:.0f} passes (final KL "
                              f"{theirs[name]['passes']['kl']:.6f}), our PPOUpdater {ours['passes']['passes']:.0f} "
                              f"(final KL {ours['passes']['kl']:.6f}); target_kl {KL_STOP['target_kl']}, at most "
