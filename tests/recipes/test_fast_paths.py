@@ -50,6 +50,7 @@ def test_the_default_run_records_every_fast_path_taken(tmp_path):
 
 @pytest.mark.parametrize("gate, settings, stage, reason", [
     ("EpochCollector", dict(algo="ppo_saute"), "rollout", "its transforms are"),
+    ("reward normalisation", dict(normalize_reward=True), "rollout", "'RunningRewardNorm'], not make_env's"),
     ("EpochCollector switch", dict(fast_rollout=False), "rollout", "fast_rollout is off"),
     ("plain forward", dict(), "policy", "the actor's mean is not a plain MLP (layer 3 of the MLP is Identity()"),
     ("fused PPO", dict(entropy_coeff=0.01), "update", "no entropy bonus"),

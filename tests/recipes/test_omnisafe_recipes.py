@@ -10,10 +10,10 @@ import torch
 
 from toy_tasks import EPISODE_LENGTH, register_toy_task
 from torchrl_safe.cli import main
-from torchrl_safe.envs.transforms import CostBudgetTermination
+from torchrl_safe.envs.transforms import CostBudgetTermination, RunningRewardNorm
 from torchrl_safe.recipes import OnPolicyRun, TrainConfig
 from torchrl_safe.recipes.algorithm import check_reads
-from torchrl_safe.recipes.build import build_run
+from torchrl_safe.recipes.build import build_run, make_training_env
 from torchrl_safe.recipes.config import OMNISAFE_MODEL, PRESETS, config_from
 from torchrl_safe.recipes.registry import ALGORITHMS, default_preset
 from torchrl_safe.recipes.updaters import CRPOUpdater, CUPUpdater, PCPOUpdater, PPOUpdater, TrustRegionUpdater
@@ -26,7 +26,7 @@ NINE = ("focops", "cup", "ipo", "pdo", "rcpo", "pcpo", "crpo", "ppo_early_termin
 def test_the_nine_are_registered_with_omnisafe_presets(capsys):
     assert {a: (ALGORITHMS[a].multiplier, default_preset(a)) for a in NINE} == {
         "focops": ("lagrange", "omnisafe_focops"), "cup": ("lagrange", "omnisafe_cup"),
-        "ipo": ("none", "omnisafe_ipo"), "pdo": ("lagrange", "omnisafe"), "rcpo": ("lagrange", "omnisafe_trpo"),
+        "ipo": ("none", "omnisafe_ipo"), "pdo": ("lagrange", "omnisafe_pdo"), "rcpo": ("lagrange", "omnisafe_trpo"),
         "pcpo": ("none", "omnisafe_trpo"), "crpo": ("none", "omnisafe_trpo"),
         "ppo_early_terminated": ("none", "omnisafe"), "trpo_early_terminated": ("none", "omnisafe_trpo")}
     # OmniSafe's FOCOPS / CUP / IPO / PDO / RCPO / PCPO / OnCRPO / *EarlyTerminated yaml defaults
@@ -162,6 +162,53 @@ def test_early_terminated_episodes_end_short_in_the_logs(tmp_path):
     assert history[0]["episode_length"] < EPISODE_LENGTH - 1
     assert history[0]["episode_cost"] > 2.0
     assert history[0]["lagrange_multiplier"] == 0.0
+
+
+def test_the_pdo_and_ipo_presets_normalise_what_the_learner_sees_and_log_the_raw_values(tmp_path):
+    for algo in ("pdo", "ipo"):
+        cfg = config_from(default_preset(algo), {"algo": algo, "env": TOY})[0]
+        transforms = [t for t in make_training_env(cfg, ALGORITHMS[algo], num_envs=2).transform
+                      if isinstance(t, RunningRewardNorm)]
+        assert [t.in_keys[0] for t in transforms] == ["reward", "cost"], algo
+    cfg = tiny("pdo", normalize_reward=True, normalize_cost=True)
+    td = make_training_env(cfg, ALGORITHMS["pdo"]).rollout(EPISODE_LENGTH)  # random actions, one episode
+    a = td["action"].clamp(-1.0, 1.0)
+    reward, cost = a.sum(-1, keepdim=True), a[..., :1].clamp(min=0.0)  # the toy task's raw step values
+    torch.testing.assert_close(td["next", "episode_reward"][:, -1], reward.sum(1))
+    torch.testing.assert_close(td["next", "episode_cost"][:, -1], cost.sum(1))
+    torch.testing.assert_close(td["next", "raw_cost"], cost)
+    assert not torch.allclose(td["next", "reward"], reward) and not torch.allclose(td["next", "cost"], cost)
+    # the run's logs: 50 steps per sub-env are 5 whole episodes, so the raw cost rate is J_C / 10
+    history = OnPolicyRun(cfg, tmp_path, progress=False).train()
+    for m in history:
+        assert m["cost_rate"] > 0.05
+        assert math.isclose(m["cost_rate"] * EPISODE_LENGTH, m["episode_cost"], rel_tol=1e-5)
+
+
+def test_a_resumed_run_keeps_the_reward_and_cost_statistics_exactly(tmp_path):
+    cfg = tiny("pdo", total_steps=1600, normalize_reward=True, normalize_cost=True)
+    full = OnPolicyRun(cfg, tmp_path / "full", progress=False)
+    full.train()
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_two(metrics):
+        if metrics["epoch"] == 2:
+            raise Stop
+
+    cut = OnPolicyRun(cfg, tmp_path / "cut", progress=False)
+    cut.on_epoch.append(stop_after_two)
+    with pytest.raises(Stop):
+        cut.train()
+    resumed = OnPolicyRun.resume(tmp_path / "cut", progress=False)
+    resumed.train()
+    a, b = full.parts.env.transform.state_dict(), resumed.parts.env.transform.state_dict()
+    assert a.keys() == b.keys() and any(k.endswith("m2") for k in a)
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    for p, q in zip(full.parts.loss.parameters(), resumed.parts.loss.parameters(), strict=True):
+        assert torch.equal(p, q)
 
 
 # -- learning on the toy task ---------------------------------------------------------------

@@ -5,6 +5,7 @@ import torch
 
 from torchrl_safe.recipes.config import PRESETS, TrainConfig, config_from
 from torchrl_safe.recipes.lr_decay import ActorLRDecay, actor_lr_at
+from torchrl_safe.recipes.registry import default_preset
 
 
 # -- the actor's learning-rate decay -----------------------------------------------------------
@@ -116,6 +117,10 @@ TRPOLAG = {**PPOLAG, "update_iters": 10, "batch_size": 128, "target_kl": 0.01, "
            "cg_damping": 0.1, "cg_iters": 15, "fvp_sample_freq": 1, "linear_lr_decay": False, "actor_lr": None,
            "critic_lr": 0.001}
 CPO = {**TRPOLAG, "linear_lr_decay": True, "cost_limit": 25.0}
+#: PDO.yaml and IPO.yaml where they differ from PPOLag.yaml (IPO has no lagrange_cfgs: its penalty is kappa's).
+PDO = {**PPOLAG, "reward_normalize": True, "cost_normalize": True}
+IPO = {**PDO, "update_iters": 10}
+LAGRANGE_CFGS = ("lagrangian_multiplier_init", "lambda_lr", "lambda_optimizer")
 
 
 def ours_as_omnisafe(cfg: TrainConfig) -> dict:
@@ -123,7 +128,8 @@ def ours_as_omnisafe(cfg: TrainConfig) -> dict:
     return {
         "seed": cfg.seed, "vector_env_nums": cfg.num_envs, "steps_per_epoch": cfg.steps_per_epoch,
         "update_iters": cfg.update_iters, "batch_size": cfg.minibatch_size, "entropy_coef": cfg.entropy_coeff,
-        "obs_normalize": cfg.normalize_obs, "max_grad_norm": cfg.max_grad_norm, "critic_norm_coef": cfg.critic_l2_coeff,
+        "obs_normalize": cfg.normalize_obs, "reward_normalize": cfg.normalize_reward,
+        "cost_normalize": cfg.normalize_cost, "max_grad_norm": cfg.max_grad_norm, "critic_norm_coef": cfg.critic_l2_coeff,
         "gamma": cfg.gamma, "cost_gamma": cfg.gamma, "lam": cfg.gae_lambda, "lam_c": cfg.gae_lambda,
         "weight_initialization_mode": {"omnisafe": "kaiming_uniform"}.get(cfg.weight_init, cfg.weight_init),
         "linear_lr_decay": cfg.actor_lr_decay == "linear", "actor_hidden_sizes": list(cfg.hidden_sizes),
@@ -141,6 +147,14 @@ def test_the_omnisafe_preset_is_ppolag_yaml():
     assert ours == {k: PPOLAG[k] for k in ours}
     assert (cfg.target_kl, cfg.clip_epsilon, cfg.actor_lr) == (PPOLAG["target_kl"], PPOLAG["clip"], PPOLAG["actor_lr"])
     assert cfg.penalty_normalization == "sum" and cfg.cost_surrogate == "mixed"  # PPOLag's (A_R - lam A_C) / (1 + lam)
+
+
+@pytest.mark.parametrize("algo, yaml", [("pdo", PDO), ("ipo", IPO)])
+def test_the_pdo_and_ipo_presets_are_their_yaml_with_the_reward_and_cost_normalised(algo, yaml):
+    cfg = config_from(default_preset(algo), {"algo": algo})[0]
+    ours = {k: v for k, v in ours_as_omnisafe(cfg).items() if yaml is PDO or k not in LAGRANGE_CFGS}
+    assert ours == {k: yaml[k] for k in ours}
+    assert cfg.normalize_reward and cfg.normalize_cost
 
 
 @pytest.mark.parametrize("algo, yaml", [("trpo_lag", TRPOLAG), ("cpo", CPO)])

@@ -25,7 +25,7 @@ from typing import Sequence
 import torch
 from torchrl.data import Unbounded
 
-__all__ = ["COST_KEY", "EPISODE_COST_KEY", "EPISODE_REWARD_KEY", "cost_spec", "check_cost"]
+__all__ = ["COST_KEY", "EPISODE_COST_KEY", "EPISODE_REWARD_KEY", "RAW_COST_KEY", "cost_spec", "check_cost"]
 
 #: Key of the step cost, in the reward spec.
 COST_KEY = "cost"
@@ -33,6 +33,8 @@ COST_KEY = "cost"
 EPISODE_COST_KEY = "episode_cost"
 #: Key written by `RewardSum` for the running episode reward.
 EPISODE_REWARD_KEY = "episode_reward"
+#: Key of the raw step cost where the learner's `"cost"` is normalised (`RunningRewardNorm(raw_key=...)`).
+RAW_COST_KEY = "raw_cost"
 
 
 def cost_spec(

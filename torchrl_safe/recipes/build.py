@@ -35,7 +35,8 @@ from torchrl.envs import TransformedEnv
 from torchrl.objectives import ValueEstimators
 
 from ..envs import make_env
-from ..envs.cost_spec import COST_KEY
+from ..envs.cost_spec import COST_KEY, RAW_COST_KEY
+from ..envs.transforms import RunningRewardNorm
 from ..lagrange import EpisodeCostWindow, LagrangeMultiplier, PIDLagrangeController
 from .algorithm import MULTIPLIER_ARGS, Algorithm, EpochHook, OnPolicyAlgorithm
 from .config import TrainConfig, check_threads_fit
@@ -156,12 +157,18 @@ def episode_seed(seed: int, epoch: int, num_envs: int) -> int:
 
 
 def make_training_env(cfg: TrainConfig, algorithm: Algorithm, num_envs: int | None = None) -> TransformedEnv:
-    """`make_env` with the config's settings, then the algorithm's transforms."""
+    """`make_env` with the config's settings, then the algorithm's transforms, then the reward and cost
+    normalisation (`normalize_reward`, `normalize_cost`: after `make_env`'s `RewardSum`, which logs raw values,
+    and after the algorithm's transforms, which read the raw cost)."""
     env = make_env(cfg.env, num_envs=cfg.num_envs if num_envs is None else num_envs,
                    normalize_obs=cfg.normalize_obs, device=cfg.device, max_episode_steps=cfg.max_episode_steps)
     try:
         for transform in algorithm.env_transforms(cfg, env.base_env.max_episode_steps):
             env.append_transform(transform)
+        if cfg.normalize_reward:
+            env.append_transform(RunningRewardNorm("reward"))
+        if cfg.normalize_cost:
+            env.append_transform(RunningRewardNorm(COST_KEY, raw_key=RAW_COST_KEY))
     except Exception:
         env.close()
         raise

@@ -38,7 +38,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 
-from ..envs.cost_spec import COST_KEY, EPISODE_COST_KEY, EPISODE_REWARD_KEY
+from ..envs.cost_spec import COST_KEY, EPISODE_COST_KEY, EPISODE_REWARD_KEY, RAW_COST_KEY
 from ..record.progress import progress_bar
 from .algorithm import OnPolicyAlgorithm
 from .fast.collector import EpochCollector
@@ -197,7 +197,7 @@ class OnPolicyRun(Run):
         self.env_steps += batch.numel()
         metrics.update(feedback.metrics())
         metrics.update(epoch=self.epoch, env_steps=self.env_steps, episodes=int(stats["cost"].shape[0]),
-                       cost_rate=float(batch.get(("next", COST_KEY)).mean()))
+                       cost_rate=float(batch.get(("next", RAW_COST_KEY), batch.get(("next", COST_KEY))).mean()))
         if stats["cost"].shape[0]:
             metrics.update(episode_reward=float(stats["reward"].mean()),
                            episode_cost=float(stats["cost"].sum(-1).mean()),

@@ -41,7 +41,7 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, MultiStep, ReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from ..envs.cost_spec import COST_KEY
+from ..envs.cost_spec import COST_KEY, RAW_COST_KEY
 from ..lagrange import EpisodeCostWindow
 from .algorithm import OffPolicyAlgorithm
 from .build import ReplayParts, RunParts, make_controller, make_training_env, prepare_process
@@ -239,7 +239,7 @@ class OffPolicyRun(Run):
                 episode_cost = p.window.update(batch)
                 stats = episode_statistics(batch)
                 finished.append(stats)
-                costs.append(batch.get(("next", COST_KEY)))
+                costs.append(batch.get(("next", RAW_COST_KEY), batch.get(("next", COST_KEY))))
                 replay.buffer.extend(batch.select(*stored).clone())
                 self.env_steps += batch.numel()
                 p.rollout_policy.random = self.env_steps < replay.start_learning_steps

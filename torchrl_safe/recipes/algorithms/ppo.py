@@ -136,9 +136,9 @@ def cost_budget_termination(cfg, episode_length: int) -> list:
 
 
 #: PDO (OmniSafe's `PDO`, on its `PolicyGradient`): the Lagrangian of the unclipped surrogate, Adam on the actor
-#: with KL early stop, the gradient multiplier (no upper bound); OmniSafe's defaults are the `omnisafe` preset.
+#: with KL early stop, the gradient multiplier (no upper bound); OmniSafe's defaults are the `omnisafe_pdo` preset.
 PDO = OnPolicyAlgorithm("pdo", "PDO: primal-dual policy gradient, the unclipped Lagrangian surrogate (Chow et al. "
-                        "2017)", make_pdo_loss, make_ppo_updater, multiplier="lagrange",
+                        "2017)", make_pdo_loss, make_ppo_updater, multiplier="lagrange", preset="omnisafe_pdo",
                         reads=tuple(f for f in _READS if f != "cost_surrogate"))
 #: PPO on the early-terminated MDP (Sun et al. 2021; OmniSafe's `PPOEarlyTerminated`), any number of envs.
 PPO_EARLY_TERMINATED = OnPolicyAlgorithm(

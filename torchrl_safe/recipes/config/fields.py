@@ -104,6 +104,12 @@ class TrainConfig:
     """The entropy bonus."""
     normalize_obs: bool = True
     """Running observation normalization."""
+    normalize_reward: bool = False
+    """The learner's reward standardised by the running mean and std of the raw step rewards of all sub-envs,
+    clipped to [-5, 5] (`RunningRewardNorm`; OmniSafe's `reward_normalize`). The logged episode reward stays raw."""
+    normalize_cost: bool = False
+    """The learner's cost standardised as `normalize_reward` does the reward (OmniSafe's `cost_normalize`). The
+    logged episode cost, `J_C` and `cost_rate` stay raw."""
     cost_limit: float = 25.0
     """The limit d on the expected episode cost (the one value every part reads)."""
     episode_window: int = 100

@@ -56,9 +56,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     # (lagrangian_upper_bound); CUP's target_kl is 0.01. FOCOPS's lambda and delta are the fields' defaults.
     "omnisafe_focops": {**OMNISAFE_MODEL, "lambda_upper_bound": 2.0},
     "omnisafe_cup": {**OMNISAFE_MODEL, "target_kl": 0.01, "lambda_upper_bound": 2.0},
-    # OmniSafe's IPO.yaml: 10 update iterations (kappa 0.01 and penalty_max 1 are the fields' defaults).
-    # Its reward and cost normalisation (reward_normalize, cost_normalize) has no counterpart here.
-    "omnisafe_ipo": {**OMNISAFE_MODEL, "update_iters": 10},
+    # OmniSafe's IPO.yaml: 10 update iterations (kappa 0.01 and penalty_max 1 are the fields' defaults), the
+    # reward and cost normalised (reward_normalize, cost_normalize).
+    "omnisafe_ipo": {**OMNISAFE_MODEL, "update_iters": 10, "normalize_reward": True, "normalize_cost": True},
+    # OmniSafe's PDO.yaml: PPOLag.yaml's settings with the reward and cost normalised.
+    "omnisafe_pdo": {**OMNISAFE_MODEL, "normalize_reward": True, "normalize_cost": True},
 }
 
 
