@@ -17,9 +17,10 @@ Run it in torchrl_safe's environment; it runs OmniSafe's side in ``--anchor``'s 
 For the second-order methods (PCPO, RCPO's natural step, CRPO's TRPO step) both sides take one
 actor update on the on-policy batch (``logp`` is the current policy's) and the script compares the
 change of every parameter and the multiplier (RCPO), or the number of cost steps (CRPO); for PDO it
-compares the loss, its gradient and the multiplier, and the ``pdo_kl`` row runs OmniSafe's own ``PDO._update`` and
-our ``PPOUpdater`` on ``PDOLoss`` over a 20,000-sample epoch in the same minibatch order and prints the passes and
-the KL after them (PDO's first pass overshoots ``target_kl`` on both sides). Where we differ on purpose (PCPO's reward step;
+compares the loss, its gradient and the multiplier, and the ``pdo_kl`` row runs OmniSafe's own
+``PDO._update`` and our ``PPOUpdater`` on ``PDOLoss`` over a 20,000-sample epoch in the same minibatch
+order and prints the passes and the KL after them (PDO's first pass overshoots ``target_kl`` on both
+sides). Where we differ on purpose (PCPO's reward step;
 the conjugate gradient, textbook here, with a 1e-6 regulariser in OmniSafe), a second row takes
 OmniSafe's choice on our machinery (a subclass overriding one method), and the script says so.
 OmniSafe's KL averages the action's dimensions where ours, by default, sums them: our side runs
@@ -60,7 +61,8 @@ import torch
 from torch import nn
 
 ALGOS = ("focops", "cup", "ipo", "pcpo", "rcpo", "crpo", "pdo", "ppo", "ppo_lag", "cppo_pid", "p3o", "trpo",
-         "trpo_lag", "trpo_pid", "cpo", "ppo_saute", "trpo_saute", "ppo_simmer_pid", "kl_stop", "ppo_early_terminated", "trpo_early_terminated", "pdo_kl")
+         "trpo_lag", "trpo_pid", "cpo", "ppo_saute", "trpo_saute", "ppo_simmer_pid", "kl_stop", "ppo_early_terminated",
+         "trpo_early_terminated", "pdo_kl")
 N, OBS, ACT, HIDDEN = 64, 5, 2, 16
 # OmniSafe 0.5.0's defaults (configs/on-policy/{FOCOPS,CUP,IPO}.yaml)
 LAGRANGE = dict(cost_limit=25.0, lagrangian_multiplier_init=0.001, lambda_lr=0.035, lagrangian_upper_bound=2.0)
@@ -135,9 +137,9 @@ def _pdo_kl_inputs(seed: int = 2) -> dict:
     adv_r = ((act - mean) * (obs @ direction)).sum(-1) + torch.randn(k["samples"], generator=g)
     adv_c = (act - mean)[:, 0] * obs[:, 0] + torch.randn(k["samples"], generator=g)
     order = [torch.randperm(k["samples"], generator=g) for _ in range(k["update_iters"])]
-    return {"weights": weights, "obs": obs, "act": act, "logp": logp, "old_mean": mean, "old_std": torch.ones_like(mean),
-            "adv_r": (adv_r - adv_r.mean()) / adv_r.std(), "adv_c": adv_c - adv_c.mean(), "nu": 0.001,
-            "ep_cost": 31.0, "order": order}
+    return {"weights": weights, "obs": obs, "act": act, "logp": logp, "old_mean": mean,
+            "old_std": torch.ones_like(mean), "adv_r": (adv_r - adv_r.mean()) / adv_r.std(),
+            "adv_c": adv_c - adv_c.mean(), "nu": 0.001, "ep_cost": 31.0, "order": order}
 
 
 def _scripted_episodes(seed: int = 1) -> torch.Tensor:
@@ -1080,11 +1082,11 @@ def main() -> None:
                              f"(final KL {ours['passes']['kl']:.6f}); target_kl {KL_STOP['target_kl']}, at most "
                              f"{KL_STOP['update_iters']} passes: both count the pass that crosses it, then stop.")
         if name.endswith("_early_terminated"):
-            notes.append(f"differs on purpose: {name}: OmniSafe's adapter asserts num_envs == 1 (its reset restarts the "
-                         "whole vector env), so its side runs one adapter per sub-env; ours ends and resets only the "
-                         "sub-env over its budget, the others go on. At the cut OmniSafe's next observation is the "
-                         "reset's and its logged episode reward includes the step's 0; ours keeps the final "
-                         "observation (terminated: no bootstrap) and logs the env's return.")
+            notes.append(f"differs on purpose: {name}: OmniSafe's adapter asserts num_envs == 1 (its reset "
+                         "restarts the whole vector env), so its side runs one adapter per sub-env; ours ends and "
+                         "resets only the sub-env over its budget, the others go on. At the cut OmniSafe's next "
+                         "observation is the reset's and its logged episode reward includes the step's 0; ours keeps "
+                         "the final observation (terminated: no bootstrap) and logs the env's return.")
     for note in notes:
         print(note)
 

@@ -34,7 +34,8 @@ class PDOLoss(ClipPPOLagLoss):
     PDO.yaml's settings that is 313 Adam steps (20,000 samples, minibatch 64)
     before the first check. On SafetyPointGoal1 (`--preset omnisafe`, seed 0)
     the first epoch's single pass ended at KL 0.43 against a target of 0.02,
-    the second at 0.057. OmniSafe's own `PDO._update` on the same batch, the
+    the second at 0.057 (0.43 and 0.17 with `omnisafe_pdo`'s normalised reward
+    and cost). OmniSafe's own `PDO._update` on the same batch, the
     same minibatch order and weights ends at the same KL
     (`benchmarks/omnisafe_one_update.py`, row `pdo_kl`: 1.4393 on both
     sides, difference 0): it is PDO's, not a bug of this loss.

@@ -59,8 +59,9 @@ ACTORS = ("tanh_normal", "gaussian", "deterministic")
 
 #: The fields every run reads (the run directory, the env, the networks' sizes, the episode window, ...).
 RUN_FIELDS = ("algo", "env", "seed", "total_steps", "steps_per_epoch", "num_envs", "gamma", "actor_lr", "critic_lr",
-              "hidden_sizes", "activation", "normalize_obs", "normalize_reward", "normalize_cost", "cost_limit", "episode_window", "checkpoint_every",
-              "logger", "eval_episodes", "threads", "flush_denormal", "device", "max_episode_steps")
+              "hidden_sizes", "activation", "normalize_obs", "normalize_reward", "normalize_cost", "cost_limit",
+              "episode_window", "checkpoint_every", "logger", "eval_episodes", "threads", "flush_denormal", "device",
+              "max_episode_steps")
 
 #: The config fields of each multiplier controller: `(prefix, arguments)`, the field of an argument being
 #: `prefix + argument` (`lambda_upper_bound` is `LagrangeMultiplier(upper_bound=...)`).
