@@ -17,7 +17,10 @@ Run it in torchrl_safe's environment; it runs OmniSafe's side in ``--anchor``'s 
 For the second-order methods (PCPO, RCPO's natural step, CRPO's TRPO step) both sides take one
 actor update on the on-policy batch (``logp`` is the current policy's) and the script compares the
 change of every parameter and the multiplier (RCPO), or the number of cost steps (CRPO); for PDO it
-compares the loss, its gradient and the multiplier. Where we differ on purpose (PCPO's reward step;
+compares the loss, its gradient and the multiplier, and the ``pdo_kl`` row runs OmniSafe's own
+``PDO._update`` and our ``PPOUpdater`` on ``PDOLoss`` over a 20,000-sample epoch in the same minibatch
+order and prints the passes and the KL after them (PDO's first pass overshoots ``target_kl`` on both
+sides). Where we differ on purpose (PCPO's reward step;
 the conjugate gradient, textbook here, with a 1e-6 regulariser in OmniSafe), a second row takes
 OmniSafe's choice on our machinery (a subclass overriding one method), and the script says so.
 OmniSafe's KL averages the action's dimensions where ours, by default, sums them: our side runs
@@ -30,6 +33,10 @@ PPO's and TRPO's, compared above): their rows drive the adapter's own ``reset``/
 scripted env and compare the safety state and the reward with our ``SauteStateAugmentation`` on
 the same costs and rewards. PPOSimmerPID's row feeds the same episode costs to OmniSafe's
 ``SimmerPIDAgent.act`` and to our ``OmniSafeSimmerController.update`` and compares the budgets.
+PPOEarlyTerminated and TRPOEarlyTerminated share OmniSafe's ``EarlyTerminatedAdapter`` (their update is PPO's and
+TRPO's): their rows step the adapter's own ``step`` over scripted episodes (one adapter per sub-env: it takes
+one env only) and our ``CostBudgetTermination`` on a scripted TorchRL env of all the sub-envs, and compare the
+reward, ``terminated`` and ``done`` the learner gets and the accumulated cost after each step.
 The ``kl_stop`` row runs OmniSafe's own ``PolicyGradient._update`` and our ``PPOUpdater.update``
 on the same data with the same scripted parameter steps and prints the passes each side ran.
 
@@ -54,7 +61,8 @@ import torch
 from torch import nn
 
 ALGOS = ("focops", "cup", "ipo", "pcpo", "rcpo", "crpo", "pdo", "ppo", "ppo_lag", "cppo_pid", "p3o", "trpo",
-         "trpo_lag", "trpo_pid", "cpo", "ppo_saute", "trpo_saute", "ppo_simmer_pid", "kl_stop")
+         "trpo_lag", "trpo_pid", "cpo", "ppo_saute", "trpo_saute", "ppo_simmer_pid", "kl_stop", "ppo_early_terminated",
+         "trpo_early_terminated", "pdo_kl")
 N, OBS, ACT, HIDDEN = 64, 5, 2, 16
 # OmniSafe 0.5.0's defaults (configs/on-policy/{FOCOPS,CUP,IPO}.yaml)
 LAGRANGE = dict(cost_limit=25.0, lagrangian_multiplier_init=0.001, lambda_lr=0.035, lagrangian_upper_bound=2.0)
@@ -72,8 +80,14 @@ PID = dict(pid_kp=0.1, pid_ki=0.01, pid_kd=0.01, pid_d_delay=10, pid_delta_p_ema
 # configs/on-policy/PPOSaute.yaml (TRPOSaute's are the same) and PPOSimmerPID.yaml's control_cfgs
 SAUTE = dict(safety_budget=25.0, saute_gamma=0.999, max_ep_len=1000, unsafe_reward=-1.0)
 SIMMER = dict(kp=0.0005, ki=0.00001, kd=0.0, polyak=0.995)
+# the early-terminated MDP: a budget small enough that some scripted episodes pass it mid-episode
+EARLY_TERMINATION = dict(cost_limit=3.0, envs=2, episodes=8, episode_len=6, steps=30)
 # the KL early stop: PPO's target_kl, passes and minibatch; a scripted step moves the last bias per minibatch
 KL_STOP = dict(target_kl=0.02, update_iters=10, batch_size=16, bias_step=0.004)
+# PDO's first pass at PDO.yaml's settings on SafetyPointGoal1's sizes (60-dim obs, 64x64 actor): 20,000 samples
+# in minibatches of 64, Adam at 3e-4, max_grad_norm 40, the KL checked after each pass (target 0.02)
+PDO_KL = dict(samples=20_000, obs=60, hidden=64, batch_size=64, actor_lr=3e-4, max_grad_norm=40.0, target_kl=0.02,
+              update_iters=40)
 
 
 def make_inputs(seed: int = 0) -> dict:
@@ -101,7 +115,39 @@ def make_inputs(seed: int = 0) -> dict:
             "saute_cost": torch.rand(12, 4, generator=g) * 60, "saute_reward": torch.randn(12, 4, generator=g),
             "saute_done": torch.zeros(12, 4, dtype=torch.bool).index_fill_(0, torch.tensor([4, 9]), True)
             & torch.tensor([False, True, False, False]),
-            "simmer_cost": 5 + 30 * torch.rand(30, generator=g), "simmer_budget": 12.5}
+            "simmer_cost": 5 + 30 * torch.rand(30, generator=g), "simmer_budget": 12.5,
+            "episodes": _scripted_episodes(), "pdo_kl": _pdo_kl_inputs()}
+
+
+def _pdo_kl_inputs(seed: int = 2) -> dict:
+    """An on-policy epoch (the actions drawn from the current policy) whose advantages depend on the observation,
+    as a task's do, standardised as OmniSafe's buffer leaves them; the minibatch order of each pass."""
+    g, k = torch.Generator().manual_seed(seed), PDO_KL
+    sizes = [k["obs"], k["hidden"], k["hidden"], ACT]
+    weights = {}
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):  # torch's Linear rule, OmniSafe's kaiming_uniform
+        weights[f"mean.{2 * i}.weight"] = (torch.rand(b, a, generator=g) * 2 - 1) / a**0.5
+        weights[f"mean.{2 * i}.bias"] = (torch.rand(b, generator=g) * 2 - 1) / a**0.5
+    weights["log_std"] = torch.zeros(ACT)
+    obs = torch.randn(k["samples"], k["obs"], generator=g)
+    mean = OurGaussianActor.from_weights(weights).mean(obs).detach()
+    act = mean + torch.randn(mean.shape, generator=g)
+    logp = torch.distributions.Normal(mean, 1.0).log_prob(act).sum(-1)
+    direction = torch.randn(k["obs"], ACT, generator=g)
+    adv_r = ((act - mean) * (obs @ direction)).sum(-1) + torch.randn(k["samples"], generator=g)
+    adv_c = (act - mean)[:, 0] * obs[:, 0] + torch.randn(k["samples"], generator=g)
+    order = [torch.randperm(k["samples"], generator=g) for _ in range(k["update_iters"])]
+    return {"weights": weights, "obs": obs, "act": act, "logp": logp, "old_mean": mean,
+            "old_std": torch.ones_like(mean), "adv_r": (adv_r - adv_r.mean()) / adv_r.std(),
+            "adv_c": adv_c - adv_c.mean(), "nu": 0.001, "ep_cost": 31.0, "order": order}
+
+
+def _scripted_episodes(seed: int = 1) -> torch.Tensor:
+    """``[envs, episodes, episode_len, 2]`` (reward, cost) per step of each episode each sub-env's env would give."""
+    g, et = torch.Generator().manual_seed(seed), EARLY_TERMINATION
+    shape = (et["envs"], et["episodes"], et["episode_len"])
+    cost = (torch.rand(shape, generator=g) < 0.4) * torch.rand(shape, generator=g) * 2.5
+    return torch.stack([torch.randn(shape, generator=g), cost], -1)
 
 
 # ------------------------------------------------------------------------------------------ OmniSafe's side
@@ -111,7 +157,8 @@ def _omnisafe_instance(cls, algo_cfgs: dict, inputs: dict, ep_cost: float, lagra
     from omnisafe.common.lagrange import Lagrange
     from omnisafe.models.actor.gaussian_learning_actor import GaussianLearningActor
 
-    actor = GaussianLearningActor(Box(-1, 1, (OBS,)), Box(-1, 1, (ACT,)), [HIDDEN, HIDDEN], activation="tanh")
+    hidden, obs = inputs["weights"]["mean.0.weight"].shape
+    actor = GaussianLearningActor(Box(-1, 1, (obs,)), Box(-1, 1, (ACT,)), [hidden, hidden], activation="tanh")
     actor.load_state_dict(inputs["weights"])
     algo = object.__new__(cls)
     algo._actor_critic = SimpleNamespace(actor=actor)
@@ -391,19 +438,103 @@ def omnisafe_kl_stop(inputs: dict) -> dict:
                        "kl": torch.tensor(float(stored["Train/KL"]))}, "multiplier": torch.tensor(0.0)}
 
 
+class _ScriptedEpisodes:
+    """One env (OmniSafe's vector env of one) replaying one sub-env's episodes: after an episode's last step
+    (``terminated``) it moves to the next, as a vector env's autoreset; ``reset`` abandons the rest of a
+    started episode."""
+
+    num_envs = 1
+
+    def __init__(self, episodes: torch.Tensor):
+        self.episodes, self.e, self.t = episodes, -1, 0
+
+    def reset(self, seed=None, options=None):
+        if self.e < 0 or self.t > 0:
+            self.e, self.t = self.e + 1, 0
+        return torch.zeros(1, OBS), {}
+
+    def step(self, action):
+        reward, cost = self.episodes[self.e, self.t]
+        self.t += 1
+        end = self.t == self.episodes.shape[1]
+        if end:
+            self.e, self.t = self.e + 1, 0
+        return (torch.zeros(1, OBS), reward.reshape(1).clone(), cost.reshape(1).clone(),
+                torch.tensor([float(end)]), torch.zeros(1), {})
+
+
+def omnisafe_ppo_early_terminated(inputs: dict) -> dict:
+    """OmniSafe's ``EarlyTerminatedAdapter.step`` (it asserts ``num_envs == 1``): one adapter per sub-env,
+    each over its own scripted episodes; what the learner gets per step, and the accumulator after it."""
+    from omnisafe.adapter.early_terminated_adapter import EarlyTerminatedAdapter
+
+    columns = []
+    for episodes in inputs["episodes"]:
+        adapter = object.__new__(EarlyTerminatedAdapter)
+        adapter._env, adapter._device = _ScriptedEpisodes(episodes), torch.device("cpu")
+        adapter._cost_limit, adapter._cost_logger = EARLY_TERMINATION["cost_limit"], torch.zeros(1)
+        adapter.reset()
+        rows = []
+        for _ in range(EARLY_TERMINATION["steps"]):
+            _, reward, _, terminated, truncated, _ = adapter.step(torch.zeros(1, ACT))
+            rows.append(torch.cat([reward, terminated, torch.maximum(terminated, truncated), adapter._cost_logger]))
+        columns.append(torch.stack(rows))
+    seen = torch.stack(columns, 1)  # [steps, envs, 4]
+    return {"learner": dict(zip(("reward", "terminated", "done", "accumulated_cost"), seen.unbind(-1))),
+            "multiplier": torch.tensor(0.0)}
+
+
+omnisafe_trpo_early_terminated = omnisafe_ppo_early_terminated  # TRPOEarlyTerminated's adapter is PPO's
+
+
+def omnisafe_pdo_kl(inputs: dict) -> dict:
+    """OmniSafe's own ``PDO._update`` (the multiplier, then ``PolicyGradient._update``: Adam steps of the actor over
+    minibatch passes, the KL on the whole epoch after each pass) with PDO.yaml's settings; the minibatches in the
+    given order (its ``DataLoader`` replaced by one that takes it) and no critic steps."""
+    import omnisafe.algorithms.on_policy.base.policy_gradient as pg
+    from omnisafe.algorithms.on_policy.naive_lagrange.pdo import PDO as OmniPDO
+    from omnisafe.common.lagrange import Lagrange
+
+    data, k = inputs["pdo_kl"], PDO_KL
+    cfgs = dict(update_iters=k["update_iters"], batch_size=k["batch_size"], target_kl=k["target_kl"],
+                kl_early_stop=True, use_cost=True, use_max_grad_norm=True, max_grad_norm=k["max_grad_norm"])
+    algo, actor, stored = _omnisafe_instance(OmniPDO, cfgs, data, data["ep_cost"], lagrange=False)
+    algo._lagrange = Lagrange(lambda_optimizer="Adam", **dict(DUAL, lagrangian_multiplier_init=data["nu"]))
+    algo._actor_critic.actor_optimizer = torch.optim.Adam(actor.parameters(), lr=k["actor_lr"])
+    algo._logger.log = lambda *args, **kwargs: None
+    zeros = torch.zeros(k["samples"])
+    algo._buf = SimpleNamespace(get=lambda: {"obs": data["obs"], "act": data["act"], "logp": data["logp"],
+                                             "target_value_r": zeros, "target_value_c": zeros,
+                                             "adv_r": data["adv_r"], "adv_c": data["adv_c"]})
+    algo._update_reward_critic = algo._update_cost_critic = lambda *args: None
+    passes = iter(data["order"])
+
+    def in_order(dataset, batch_size, shuffle):
+        return [dataset[idx] for idx in next(passes).split(batch_size)]
+
+    pg.DataLoader, loader = in_order, pg.DataLoader
+    try:
+        algo._update()
+    finally:
+        pg.DataLoader = loader
+    return {"passes": {"passes": torch.tensor(float(stored["Train/StopIter"])),
+                       "kl": torch.tensor(float(stored["Train/KL"]))},
+            "multiplier": torch.as_tensor(float(algo._lagrange.lagrangian_multiplier))}
+
+
 # ------------------------------------------------------------------------------------------ our side
 class OurGaussianActor(nn.Module):
     """OmniSafe's Gaussian actor as a TorchRL module: ``obs -> (loc, scale)``, with the same parameter names."""
 
-    def __init__(self):
+    def __init__(self, obs: int = OBS, hidden: int = HIDDEN):
         super().__init__()
-        self.mean = nn.Sequential(nn.Linear(OBS, HIDDEN), nn.Tanh(), nn.Linear(HIDDEN, HIDDEN), nn.Tanh(),
-                                  nn.Linear(HIDDEN, ACT))
+        self.mean = nn.Sequential(nn.Linear(obs, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(),
+                                  nn.Linear(hidden, ACT))
         self.log_std = nn.Parameter(torch.zeros(ACT))
 
     @classmethod
     def from_weights(cls, weights: dict) -> "OurGaussianActor":
-        module = cls()
+        module = cls(*weights["mean.0.weight"].shape[::-1])
         module.load_state_dict(weights)
         return module
 
@@ -425,10 +556,11 @@ def _our_actor(inputs: dict):
 def _our_batch(inputs: dict):
     from tensordict import TensorDict
 
+    n = len(inputs["obs"])
     return TensorDict({"observation": inputs["obs"], "action": inputs["act"], "action_log_prob": inputs["logp"],
                        "loc": inputs["old_mean"], "scale": inputs["old_std"],
                        "advantage": inputs["adv_r"].unsqueeze(-1), "cost_advantage": inputs["adv_c"].unsqueeze(-1),
-                       "value_target": torch.zeros(N, 1), "cost_value_target": torch.zeros(N, 1)}, [N])
+                       "value_target": torch.zeros(n, 1), "cost_value_target": torch.zeros(n, 1)}, [n])
 
 
 def _critics():
@@ -743,6 +875,127 @@ def ours_kl_stop(inputs: dict) -> dict:
                        "kl": torch.tensor(metrics["kl"])}, "multiplier": torch.tensor(0.0)}
 
 
+def _episodes_env(episodes: torch.Tensor):
+    """A TorchRL env of ``len(episodes)`` sub-envs, each replaying its scripted episodes (reward and cost in the
+    reward spec; ``terminated`` after an episode's last step; each reset of a sub-env starts its next episode)."""
+    from tensordict import TensorDict
+    from torchrl.data import Categorical, Composite, Unbounded
+    from torchrl.envs import EnvBase
+
+    class EpisodesEnv(EnvBase):
+        def __init__(self):
+            n = episodes.shape[0]
+            super().__init__(batch_size=(n,))
+            self.observation_spec = Composite(observation=Unbounded((n, 1)), shape=(n,))
+            self.action_spec = Unbounded((n, 1))
+            self.reward_spec = Composite(reward=Unbounded((n, 1)), cost=Unbounded((n, 1)), shape=(n,))
+            flag = Categorical(2, (n, 1), dtype=torch.bool)
+            self.done_spec = Composite(done=flag.clone(), terminated=flag.clone(), shape=(n,))
+            self.e, self.t = torch.full((n,), -1), torch.zeros(n, dtype=torch.long)
+
+        def _reset(self, tensordict=None):
+            n = self.batch_size[0]
+            mask = torch.ones(n, dtype=torch.bool)
+            if tensordict is not None and "_reset" in tensordict.keys():
+                mask = tensordict["_reset"].reshape(n)
+            self.e, self.t = torch.where(mask, self.e + 1, self.e), torch.where(mask, 0, self.t)
+            zero = torch.zeros(n, 1, dtype=torch.bool)
+            return TensorDict(observation=torch.zeros(n, 1), done=zero, terminated=zero.clone(), batch_size=(n,))
+
+        def _step(self, tensordict):
+            n = self.batch_size[0]
+            step = episodes[torch.arange(n), self.e, self.t]  # [n, 2]
+            self.t = self.t + 1
+            end = (self.t == episodes.shape[2]).unsqueeze(-1)
+            return TensorDict(observation=torch.zeros(n, 1), reward=step[:, :1], cost=step[:, 1:], done=end,
+                              terminated=end.clone(), batch_size=(n,))
+
+        def _set_seed(self, seed):
+            return seed
+
+    return EpisodesEnv()
+
+
+def ours_ppo_early_terminated(inputs: dict, transform_cls=None) -> dict:
+    """Our `CostBudgetTermination` appended to the scripted env of all sub-envs, stepped as a collector does
+    (``step_and_maybe_reset``: only the sub-envs that ended reset)."""
+    from torchrl.envs import TransformedEnv
+    from torchrl_safe.envs.transforms import CostBudgetTermination
+
+    env = TransformedEnv(_episodes_env(inputs["episodes"]),
+                         (transform_cls or CostBudgetTermination)(cost_limit=EARLY_TERMINATION["cost_limit"]))
+    td, rows = env.reset(), []
+    for _ in range(EARLY_TERMINATION["steps"]):
+        td["action"] = torch.zeros(env.batch_size[0], 1)
+        step, td = env.step_and_maybe_reset(td)
+        nxt = step["next"]
+        # OmniSafe's accumulator after a step is already cleared where the budget ended the episode
+        spent = torch.where(nxt["done"] & ~(nxt["accumulated_cost"] <= EARLY_TERMINATION["cost_limit"]),
+                            torch.zeros(()), nxt["accumulated_cost"])
+        rows.append(torch.cat([nxt["reward"], nxt["terminated"].float(), nxt["done"].float(), spent], -1))
+    seen = torch.stack(rows)
+    return {"learner": dict(zip(("reward", "terminated", "done", "accumulated_cost"), seen.unbind(-1))),
+            "multiplier": torch.tensor(0.0)}
+
+
+ours_trpo_early_terminated = ours_ppo_early_terminated
+
+
+def _omnisafe_carry():
+    """OmniSafe's choice on our transform: the accumulated cost survives a reset unless the budget ended the
+    episode (its adapter clears it only then)."""
+    from torchrl_safe.envs.transforms import CostBudgetTermination
+
+    class CarriedAcrossEpisodes(CostBudgetTermination):
+        last = None  # the accumulated cost after the latest step (the reset's input holds only "_reset")
+
+        def _step(self, tensordict, next_tensordict):
+            next_tensordict = super()._step(tensordict, next_tensordict)
+            self.last = next_tensordict.get(self.accumulated_cost_key)
+            return next_tensordict
+
+        def _reset(self, tensordict, tensordict_reset):
+            tensordict_reset = super()._reset(tensordict, tensordict_reset)
+            if self.last is not None:  # the env merges the sub-envs that reset only
+                over = (self.last > self.cost_limit).any(-1, keepdim=True)
+                tensordict_reset.set(self.accumulated_cost_key, torch.where(over, 0.0, self.last))
+            return tensordict_reset
+
+    return CarriedAcrossEpisodes
+
+
+def ours_pdo_kl(inputs: dict) -> dict:
+    """Our `PPOUpdater.update` on `PDOLoss` (the recipe's `pdo`), Adam on the actor, the minibatches in the same
+    order as OmniSafe's side."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import ValueOperator
+    from torchrl_safe.lagrange import LagrangeMultiplier
+    from torchrl_safe.objectives import PDOLoss
+    from torchrl_safe.recipes.updaters import PPOUpdater
+
+    data, k = inputs["pdo_kl"], PDO_KL
+    actor, net = _our_actor(data)
+    head = TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"])
+    batch = _our_batch(data)
+    passes = iter([idx for order in data["order"] for idx in order.split(k["batch_size"])])
+
+    class InOrder(PPOUpdater):
+        def step(self, minibatches, idx):
+            return super().step(minibatches, next(passes))
+
+    critics = (ValueOperator(nn.Linear(k["obs"], 1), in_keys=["observation"]),
+               ValueOperator(nn.Linear(k["obs"], 1), in_keys=["observation"], out_keys=["cost_value"]))
+    loss = PDOLoss(actor, *critics, **RAW)
+    nu = LagrangeMultiplier(cost_limit=DUAL["cost_limit"], init=data["nu"], lr=DUAL["lambda_lr"],
+                            upper_bound=None).update(data["ep_cost"])
+    updater = InOrder(loss, head, torch.optim.Adam(net.parameters(), lr=k["actor_lr"]), [list(net.parameters())],
+                      apply_feedback=lambda f: loss.set_multiplier(nu), update_iters=k["update_iters"],
+                      minibatch_size=k["batch_size"], target_kl=k["target_kl"], max_grad_norm=k["max_grad_norm"])
+    metrics = updater.update(batch, None)
+    return {"passes": {"passes": torch.tensor(float(metrics["update_iters_done"])), "kl": torch.tensor(metrics["kl"])},
+            "multiplier": nu.reshape(())}
+
+
 _CG_NOTE = "our conjugate gradient is the textbook one; OmniSafe's adds 1e-6 to its divisions"
 
 
@@ -763,6 +1016,11 @@ def _variants(name: str) -> list[tuple[str, Callable[[dict], dict], str]]:
 
         cls = with_omnisafe_cg(CPOStep)
         return [("cpo/omnisafe-cg", lambda inputs: ours_cpo(inputs, cls), _CG_NOTE)]
+    if name in ("ppo_early_terminated", "trpo_early_terminated"):
+        fn, cls = globals()[f"ours_{name}"], _omnisafe_carry()
+        return [(f"{name}/omnisafe-carry", lambda inputs: fn(inputs, cls),
+                 "our budget is per episode, OmniSafe's adapter clears its accumulated cost only when the budget "
+                 "ends an episode (an episode the env ends passes its cost on to the next)")]
     return []
 
 
@@ -812,11 +1070,23 @@ def main() -> None:
             ours = fn(inputs)
             print(f"{row:<26} {_size(theirs[name]):>20.8f} {_size(ours):>14.8f} "
                   f"{theirs[name]['multiplier'].item():>11.6f} {worst_difference(theirs[name], ours):>13.3e}")
-            if "passes" in ours:
+            if name == "pdo_kl":
+                notes.append(f"pdo_kl: OmniSafe's PDO._update ran {theirs[name]['passes']['passes']:.0f} pass(es), KL "
+                             f"{theirs[name]['passes']['kl']:.4f} after it; ours {ours['passes']['passes']:.0f}, KL "
+                             f"{ours['passes']['kl']:.4f} (target_kl {PDO_KL['target_kl']}): both look at the KL only "
+                             f"after a whole pass ({PDO_KL['samples'] // PDO_KL['batch_size'] + 1} unclipped Adam "
+                             "steps here), so the first pass can overshoot the target many times over.")
+            if name == "kl_stop":
                 notes.append(f"kl_stop: OmniSafe's _update ran {theirs[name]['passes']['passes']:.0f} passes (final KL "
                              f"{theirs[name]['passes']['kl']:.6f}), our PPOUpdater {ours['passes']['passes']:.0f} "
                              f"(final KL {ours['passes']['kl']:.6f}); target_kl {KL_STOP['target_kl']}, at most "
                              f"{KL_STOP['update_iters']} passes: both count the pass that crosses it, then stop.")
+        if name.endswith("_early_terminated"):
+            notes.append(f"differs on purpose: {name}: OmniSafe's adapter asserts num_envs == 1 (its reset "
+                         "restarts the whole vector env), so its side runs one adapter per sub-env; ours ends and "
+                         "resets only the sub-env over its budget, the others go on. At the cut OmniSafe's next "
+                         "observation is the reset's and its logged episode reward includes the step's 0; ours keeps "
+                         "the final observation (terminated: no bootstrap) and logs the env's return.")
     for note in notes:
         print(note)
 
