@@ -4,8 +4,12 @@ The Python bindings' `mj_step` holds the GIL (a thread pool over `mj_step` gains
 measured), so with `num_threads > 1` the physics of all worlds runs in one call of MuJoCo's
 own thread pool, `mujoco.batch.Batch` (persistent, one model per world; bit-identical
 to stepping each world alone). Each world's `MjData` is then refreshed from the batch
-(a few microseconds) and the lidar, rewards and costs are computed per world in numpy.
-`benchmarks/nav_throughput.py` measures the gain against a single env.
+(a few microseconds) and the rewards and costs are computed per world (a few Python
+floats each); the action clip, the non-finite check and the lidar (`LidarBatch`) run once
+over all worlds, into an observation array whose rows are the worlds' own observation
+buffers. Every number is bit for bit what each world's own `step` gives (tested).
+`benchmarks/nav_throughput.py` measures the gain against a single env,
+`benchmarks/physics_ratio.py` the rollout against the bare physics.
 
 >>> import numpy as np
 >>> from torchrl_safe.envs.navigation.batch import NavigationEnvBatch
@@ -26,8 +30,10 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
+from ..action_check import checked_action
 from ..batch import EnvBatch
 from .env import SafetyNavigationEnv
+from .geometry import LidarBatch
 
 __all__ = ["NavigationEnvBatch", "make_navigation_batch"]
 
@@ -74,6 +80,13 @@ class NavigationEnvBatch(EnvBatch):
         self.action_high = np.asarray(space.high, dtype=np.float64)
         n, d = num_envs, self.observation_size
         self._obs = np.zeros((n, d))
+        for i, env in enumerate(self.envs):  # each world writes its observation into its row
+            env._obs = self._obs[i]
+        counts = [g.count for g in self.envs[0].config.groups]
+        self._lidar = LidarBatch(counts, n, max_dist=self.envs[0].config.lidar_max_dist) if sum(counts) > 1 else None
+        self._sensor_size = self.envs[0].config.robot.sensor_size
+        self._agent_pos = np.zeros((n, 3))
+        self._agent_mat = np.zeros((n, 9))
         self._reward = np.zeros(n)
         self._cost = np.zeros((n, 1))
         self._terminated = np.zeros(n, dtype=bool)
@@ -115,25 +128,47 @@ class NavigationEnvBatch(EnvBatch):
                 self._push(int(i))
         return out
 
-    def _record(self, i: int, result) -> None:
-        r, term, trunc, _ = result
-        env = self.envs[i]
-        self._obs[i] = env._obs
-        self._reward[i] = r
-        self._cost[i, 0] = env._cost
-        self._terminated[i] = term
-        self._truncated[i] = trunc
+    def _clipped(self, actions: np.ndarray) -> np.ndarray:
+        """The actions `[N, nu]` clipped to the bounds, after the checks each world's step makes."""
+        envs = self.envs
+        if not all(env._episode_ready for env in envs):
+            raise RuntimeError("Call reset() before step().")
+        if actions.shape[1] != len(self.action_low):  # the message of the world's own check
+            checked_action(actions[0], self.action_low.shape, envs[0].config)
+        ctrl = np.clip(actions, self.action_low, self.action_high)
+        if np.isnan(ctrl).any():  # an infinite entry is clipped; NaN survives the clip
+            bad = int(np.flatnonzero(np.isnan(ctrl).any(axis=1))[0])
+            raise ValueError(f"the action must be finite, got {actions[bad].tolist()}.")
+        return ctrl
+
+    def _write_obs(self) -> None:
+        """Every world's observation (its row of `_obs`): sensors, the lidar of all at once, the task's touch."""
+        envs, s = self.envs, self._sensor_size
+        for env in envs:
+            env._write_sensor_obs()
+        lidar = self._lidar
+        if lidar is None:  # one object (plain floats) or none
+            for env in envs:
+                env._lidar(env._agent_pos, env._agent_mat, env._obs[s:])
+        else:
+            np.stack([env._lidar.positions for env in envs], out=lidar.positions)
+            np.stack([env._agent_pos for env in envs], out=self._agent_pos)
+            np.stack([env._agent_mat for env in envs], out=self._agent_mat)
+            lidar(self._agent_pos, self._agent_mat, self._obs[:, s:])
+        for env in envs:
+            env._rules.observe(env._obs)
 
     def step(self, actions: np.ndarray):
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        ctrl = self._clipped(actions)
         envs = self.envs
         if self._mb is None:
             for i, env in enumerate(envs):
-                self._record(i, env._step_core(actions[i]))
+                env._dctrl[:] = ctrl[i]
+                env._physics()
         else:
             mb = self._mb
-            for i, env in enumerate(envs):
-                self._b_ctrl[i] = env._clip_action(actions[i])
+            self._b_ctrl[:] = ctrl
             acc = mujoco.mjtStage.mjSTAGE_ACC
             if self._gremlins is None:
                 mb.step(nstep=10, stage=acc)
@@ -147,7 +182,11 @@ class NavigationEnvBatch(EnvBatch):
                     mb.step(nstep=1, stage=acc if k == 9 else mujoco.mjtStage.mjSTAGE_NONE)
             for i, env in enumerate(envs):
                 mb.get_data(i, env.data)
-                self._record(i, env._after_physics())
+        reward, cost, terminated, truncated = self._reward, self._cost, self._terminated, self._truncated
+        for i, env in enumerate(envs):
+            reward[i], terminated[i], truncated[i], _ = env._update_after_physics()
+            cost[i, 0] = env._cost
+        self._write_obs()
         return (
             self._obs.copy(),
             self._reward.copy(),

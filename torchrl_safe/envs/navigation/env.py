@@ -397,6 +397,12 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
 
     def _after_physics(self) -> tuple[float, bool, bool, bool]:
         """Everything after the physics: instability check, reward, costs, goal, observation."""
+        result = self._update_after_physics()
+        self._write_obs()
+        return result
+
+    def _update_after_physics(self) -> tuple[float, bool, bool, bool]:
+        """`_after_physics` but the observation (`NavigationEnvBatch` writes the lidar of all worlds at once)."""
         d = self.data
         warnings = d.warning[self._bad_qacc].number
         self._unstable = warnings != self._warnings
@@ -405,7 +411,6 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
             self._raw_costs[:] = 0.0
             self._cost = 1.0
             self._episode_ready = False
-            self._write_obs()
             return -REWARD_CLIP, self._fallen(), True, False
         if self._has_dyn:
             self._lidar.positions[self._dyn_rows, :2] = self._xpos[self._dyn_ids, :2]
@@ -425,7 +430,6 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
         clip = self._reward_clip
         if clip is not None and (reward < -clip or reward > clip):
             reward = min(max(reward, -clip), clip)
-        self._write_obs()
         return reward, terminated, False, goal_met
 
     def _fallen(self) -> bool:
@@ -485,6 +489,13 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
             costs[idx["cost_buttons"]] = np.count_nonzero((b >= 0) & (b != self.goal_button))
 
     def _write_obs(self) -> None:
+        self._write_sensor_obs()
+        s = self.config.robot.sensor_size
+        self._lidar(self._agent_pos, self._agent_mat, self._obs[s:])
+        self._rules.observe(self._obs)
+
+    def _write_sensor_obs(self) -> None:
+        """The robot's sensors, the observation before the lidar."""
         obs = self._obs
         sd = self._sensordata
         obs[self._direct_dst] = sd[self._direct_src]
@@ -494,9 +505,6 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
             obs[self._hinge_dst + 1] = np.cos(theta)
         for k, adr in self._quat_obs:
             mujoco.mju_quat2Mat(obs[k : k + 9], sd[adr : adr + 4])
-        s = self.config.robot.sensor_size
-        self._lidar(self._agent_pos, self._agent_mat, obs[s:])
-        self._rules.observe(obs)
 
     # ------------------------------------------------------------------ rendering
     def render(self):

@@ -2,8 +2,8 @@
 
 These are the formulas of Safety Gym (Ray et al., 2019) and Safety-Gymnasium (Ji et al.,
 2023), written over arrays of objects instead of Python loops. The env calls the
-allocation-free `Lidar`; `pseudo_lidar` is the same computation for one group,
-convenient for tests and analysis.
+allocation-free `Lidar` (`LidarBatch`: the same over the worlds of a `NavigationEnvBatch` at
+once); `pseudo_lidar` is the same computation for one group, convenient for tests and analysis.
 
 >>> import numpy as np
 >>> from torchrl_safe.envs.navigation.geometry import pseudo_lidar
@@ -20,7 +20,7 @@ import numpy as np
 
 from .config import LIDAR_BINS, LIDAR_MAX_DIST
 
-__all__ = ["Lidar", "pseudo_lidar", "hazard_cost", "yaw_quat", "quat_yaw"]
+__all__ = ["Lidar", "LidarBatch", "pseudo_lidar", "hazard_cost", "yaw_quat", "quat_yaw"]
 
 _TWO_PI = 2.0 * np.pi
 _BIN = _TWO_PI / LIDAR_BINS
@@ -174,3 +174,76 @@ class Lidar:
         out[b % n] = s
         out[(b + 1) % n] = alias * s
         out[(b - 1) % n] = (1.0 - alias) * s
+
+
+class LidarBatch:
+    """The `Lidar` of N worlds of one task in one pass of numpy: the same operations on arrays
+    N times as long, so the readings are bit for bit those of each world's `Lidar`.
+
+    Args:
+        counts: objects of each group (each >= 1, at least two objects in all: a single
+            object takes `Lidar`'s plain-float path, whose `math.atan2` is not numpy's).
+        num_worlds: N.
+        bins: bins per group.
+        max_dist: lidar range.
+
+    Attributes:
+        positions: `[N, K, 3]` world positions, each world's `Lidar.positions`; the caller copies them in.
+
+    >>> import numpy as np
+    >>> one, both = Lidar([2, 1]), LidarBatch([2, 1], 2)
+    >>> one.positions[:, :2] = both.positions[1, :, :2] = [[1.0, 0.5], [-0.3, 2.0], [0.2, -1.0]]
+    >>> agents, mats, out = np.zeros((2, 3)), np.tile(np.eye(3).reshape(-1), (2, 1)), np.zeros((2, 32))
+    >>> agents[1] = [0.1, 0.2, 0.1]
+    >>> both(agents, mats, out)
+    >>> single = np.zeros(32)
+    >>> one(agents[1], mats[1], single)
+    >>> bool(np.array_equal(out[1], single)), bool(out[0].any())
+    (True, True)
+    """
+
+    def __init__(self, counts, num_worlds: int, bins: int = LIDAR_BINS, max_dist: float = LIDAR_MAX_DIST):
+        counts = [int(c) for c in counts]
+        if any(c < 1 for c in counts) or sum(counts) < 2:
+            raise ValueError(f"LidarBatch needs an object in every group and two in all, got counts {counts}.")
+        n, k, g = int(num_worlds), sum(counts), len(counts)
+        self.bins, self.max_dist, self.size = bins, float(max_dist), _TWO_PI / bins
+        self.positions = np.zeros((n, k, 3))
+        self._rel = np.zeros((n, k, 3))
+        self._ego = np.zeros((n, k, 3))
+        self._rows = np.zeros((n * k, bins))
+        self._flat = self._rows.reshape(-1)
+        self._readings = np.zeros((n * g, bins))
+        # every world's group starts among the n * k rows
+        self._starts = (np.cumsum([0] + counts[:-1])[None, :] + k * np.arange(n)[:, None]).reshape(-1)
+        cur = np.arange(bins + 1) % bins  # as in Lidar: row 'bins' catches an angle of exactly 2 pi
+        self._cols = np.stack([cur, (cur + 1) % bins, (cur - 1) % bins], axis=1)
+        self._base = (np.arange(n * k) * bins)[:, None]
+        self._w = np.ones((n * k, 3))
+
+    def __call__(self, agent_pos: np.ndarray, agent_mat: np.ndarray, out: np.ndarray) -> None:
+        """Write each world's `[G * bins]` readings into `out[N, G * bins]` (any row stride).
+
+        `agent_pos` `[N, 3]`, `agent_mat` `[N, 9]` (each world's body-to-world rotation, row-major).
+        """
+        n = len(self.positions)
+        np.subtract(self.positions, agent_pos[:, None, :], out=self._rel)
+        np.matmul(self._rel, agent_mat.reshape(n, 3, 3), out=self._ego)
+        ego = self._ego.reshape(-1, 3)
+        x = ego[:, 0]
+        y = ego[:, 1]
+        angle = np.arctan2(y, x)
+        np.remainder(angle, _TWO_PI, out=angle)
+        angle /= self.size
+        b = angle.astype(np.int64)
+        w = self._w
+        np.subtract(angle, b, out=w[:, 1])  # alias
+        np.subtract(1.0, w[:, 1], out=w[:, 2])
+        s = np.hypot(x, y)
+        s *= -1.0 / self.max_dist
+        s += 1.0
+        np.maximum(s, 0.0, out=s)
+        self._rows.fill(0.0)
+        self._flat[self._base + self._cols[b]] = w * s[:, None]
+        np.maximum.reduceat(self._rows, self._starts, axis=0, out=self._readings)
+        out[:] = self._readings.reshape(n, -1)
