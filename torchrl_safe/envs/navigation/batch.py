@@ -84,6 +84,9 @@ class NavigationEnvBatch(EnvBatch):
             env._obs = self._obs[i]
         counts = [g.count for g in self.envs[0].config.groups]
         self._lidar = LidarBatch(counts, n, max_dist=self.envs[0].config.lidar_max_dist) if sum(counts) > 1 else None
+        if self._lidar is not None:  # each world's lidar positions live in the batch's array
+            for i, env in enumerate(self.envs):
+                env._share_lidar_positions(self._lidar.positions[i])
         self._sensor_size = self.envs[0].config.robot.sensor_size
         self._agent_pos = np.zeros((n, 3))
         self._agent_mat = np.zeros((n, 9))
@@ -103,6 +106,7 @@ class NavigationEnvBatch(EnvBatch):
             self._mb.set_models([e.model for e in self.envs])
             self._spec = mujoco.mjtState.mjSTATE_INTEGRATION
             self._b_ctrl = self._mb.bind("ctrl")
+            self._b_xpos, self._b_xmat = self._mb.bind("xpos"), self._mb.bind("xmat")
             self._gremlins = env0._gremlin_mocap
             if self._gremlins is not None:
                 self._b_time = self._mb.bind("time")
@@ -150,10 +154,12 @@ class NavigationEnvBatch(EnvBatch):
         if lidar is None:  # one object (plain floats) or none
             for env in envs:
                 env._lidar(env._agent_pos, env._agent_mat, env._obs[s:])
+        elif self._mb is not None:  # the agents' poses of all worlds, as the batch left them
+            agent = envs[0]._agent
+            lidar(self._b_xpos[:, agent], self._b_xmat[:, agent], self._obs[:, s:])
         else:
-            np.stack([env._lidar.positions for env in envs], out=lidar.positions)
-            np.stack([env._agent_pos for env in envs], out=self._agent_pos)
-            np.stack([env._agent_mat for env in envs], out=self._agent_mat)
+            for i, env in enumerate(envs):
+                self._agent_pos[i], self._agent_mat[i] = env._agent_pos, env._agent_mat
             lidar(self._agent_pos, self._agent_mat, self._obs[:, s:])
         for env in envs:
             env._rules.observe(env._obs)

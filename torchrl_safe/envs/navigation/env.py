@@ -488,6 +488,13 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
             b = self._button_of[contacts]
             costs[idx["cost_buttons"]] = np.count_nonzero((b >= 0) & (b != self.goal_button))
 
+    def _share_lidar_positions(self, buffer: np.ndarray) -> None:
+        """Keep the lidar's object positions in `buffer` (`[K, 3]`, e.g. a row of a batch's array) from now on."""
+        buffer[:] = self._lidar.positions
+        self._lidar.positions = buffer
+        if self._hazards_xy is not None:
+            self._hazards_xy = buffer[self._lidar_rows["hazards"], :2]
+
     def _write_obs(self) -> None:
         self._write_sensor_obs()
         s = self.config.robot.sensor_size
