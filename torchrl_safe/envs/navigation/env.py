@@ -45,6 +45,13 @@ _OTHER, _AGENT, _VASE, _PILLAR, _GREMLIN, _BUTTON = range(6)
 _SINGULAR = {"hazards": "hazard", "vases": "vase", "pillars": "pillar", "buttons": "button", "circle": "circle"}
 
 
+def _as_slice(indices: list[int]) -> slice | np.ndarray:
+    """Consecutive indices as a slice (a copy through it costs a fifth of a fancy-indexed one), else an array."""
+    if indices and indices == list(range(indices[0], indices[-1] + 1)):
+        return slice(indices[0], indices[-1] + 1)
+    return np.array(indices, dtype=np.int64)
+
+
 class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
     """A Safety-Gymnasium navigation task: a robot on Goal/Button/Push/Circle (level 0-2) or Run (0).
 
@@ -180,8 +187,8 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
             names = ["push_box"] if suffix is None else [f"{prefix}{i}{suffix}" for i in range(g.count)]
             dyn_rows += list(rows)
             dyn_ids += [self._free_ids[n] for n in names]
-        self._dyn_rows = np.array(dyn_rows, dtype=np.int64)
-        self._dyn_ids = np.array(dyn_ids, dtype=np.int64)
+        self._dyn_rows = _as_slice(dyn_rows)
+        self._dyn_ids = _as_slice(dyn_ids)
         self._has_dyn = len(dyn_rows) > 0
         self._static_ids = {
             gname: np.array([body(f"{_SINGULAR[gname]}{i}") for i in range(self._groups[gname].count)])
@@ -421,7 +428,8 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
             reward += 1.0
         if len(costs):
             self._compute_costs(contacts)
-            self._cost = 1.0 if costs.sum() > 0.0 else 0.0
+            # the costs are >= 0 (or NaN): a plain sum in any order is > 0 exactly when numpy's is
+            self._cost = 1.0 if sum(costs.tolist()) > 0.0 else 0.0
         else:
             self._cost = 0.0
         terminated = self._rules.handle_goal(goal_met)
