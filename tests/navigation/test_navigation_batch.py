@@ -64,3 +64,23 @@ def test_batch_step_checks_the_actions_of_all_worlds_at_once():
     np.testing.assert_array_equal(alone.reset(seed=0)[0], before[0])
     np.testing.assert_array_equal(batch.step(np.ones((2, 2)))[0][0], alone.step(np.ones(2))[0])
     batch.close()
+
+
+def test_an_unstable_world_truncates_alone_as_it_would_by_itself():
+    # a huge velocity makes MuJoCo's accelerations bad: its BADQACC warning ends the episode (reward -10, cost 1)
+    batch = NavigationEnvBatch(2, "Point", "Goal", 1, num_threads=1)
+    alone = [SafetyNavigationEnv("Point", "Goal", 1) for _ in range(2)]
+    batch.reset(np.arange(2), [0, 1])
+    for i, env in enumerate(alone):
+        env.reset(seed=i)
+    for env in (batch.envs[1], alone[1]):
+        env.data.qvel[:] = 1e6
+    obs, reward, cost, terminated, truncated = batch.step(np.zeros((2, 2)))
+    assert reward.tolist() == [alone[0].step(np.zeros(2))[1], -10.0] and cost[1, 0] == 1.0
+    assert truncated.tolist() == [False, True] and not terminated.any()
+    o, r, term, trunc, info = alone[1].step(np.zeros(2))
+    assert (r, trunc, info["cost_exception"]) == (-10.0, True, 1.0)
+    np.testing.assert_array_equal(obs[1], o)
+    with pytest.raises(RuntimeError, match="reset"):  # the unstable world must be reset first
+        batch.step(np.zeros((2, 2)))
+    batch.close()

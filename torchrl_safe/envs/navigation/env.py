@@ -269,6 +269,7 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
         d = self.data
         self._xpos, self._xmat, self._qpos, self._qvel = d.xpos, d.xmat, d.qpos, d.qvel
         self._sensordata, self._dctrl = d.sensordata, d.ctrl
+        self._warning_counts = d.warning.number  # a view: reads the live counts
         self._agent_pos = self._xpos[self._agent]
         self._agent_mat = self._xmat[self._agent]
         self._hazards_xy = self._lidar.positions[self._lidar_rows["hazards"], :2] if "hazards" in self._groups else None
@@ -410,8 +411,7 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
 
     def _update_after_physics(self) -> tuple[float, bool, bool, bool]:
         """`_after_physics` but the observation (`NavigationEnvBatch` writes the lidar of all worlds at once)."""
-        d = self.data
-        warnings = d.warning[self._bad_qacc].number
+        warnings = int(self._warning_counts[self._bad_qacc])
         self._unstable = warnings != self._warnings
         if self._unstable:
             self._warnings = warnings
