@@ -188,7 +188,8 @@ class LidarBatch:
         max_dist: lidar range.
 
     Attributes:
-        positions: `[N, K, 3]` world positions, each world's `Lidar.positions`; the caller copies them in.
+        positions: `[N, K, 3]` world positions, row i world i's `Lidar.positions` (`NavigationEnvBatch`
+            makes each world's `Lidar.positions` a view of its row).
 
     >>> import numpy as np
     >>> one, both = Lidar([2, 1]), LidarBatch([2, 1], 2)
