@@ -13,8 +13,9 @@ CPU-second (`time.process_time`, so MuJoCo's batch threads count) of
 - with `--update`, one whole ppo_lag training epoch (rollout, GAE, update) at OmniSafe's
   settings with the KL stop off, so all 40 passes of minibatch 64 run.
 
-Each line prints best and median env steps per CPU-second and, in brackets, the best
-figure's ratio to the best bare physics; with `--ref` the last column is ours over the ref.
+Each repeat runs every variant once, the order rotated from repeat to repeat. Each line prints
+best and median env steps per CPU-second and, in brackets, the best figure's ratio to the best
+bare physics; with `--ref` the last column is ours over the ref.
 
     python benchmarks/physics_ratio.py [--env SafetyPointGoal1-v0 ...] [--envs 8] [--steps 2500]
         [--repeats 3] [--ref HEAD~1] [--update]
@@ -140,9 +141,10 @@ def main() -> None:
         if args.update:
             variants["training epoch (ppo_lag, 40 x 64)"] = training_epoch(env_id, n, args.steps)
         rates = {name: [] for name in variants}
-        for _ in range(args.repeats):  # interleaved, so that the machine's drift hits every variant alike
-            for name, run in variants.items():
-                rates[name].append(frames / run())
+        names = list(variants)
+        for r in range(args.repeats):  # interleaved, the order rotated, so drift and order hit every variant alike
+            for name in names[r % len(names):] + names[:r % len(names)]:
+                rates[name].append(frames / variants[name]())
         bare = max(rates["bare physics"])
         print(f"{env_id} (load {os.getloadavg()[0]:.2f})")
         for name, values in rates.items():
