@@ -45,6 +45,13 @@ _OTHER, _AGENT, _VASE, _PILLAR, _GREMLIN, _BUTTON = range(6)
 _SINGULAR = {"hazards": "hazard", "vases": "vase", "pillars": "pillar", "buttons": "button", "circle": "circle"}
 
 
+def _as_slice(indices: list[int]) -> slice | np.ndarray:
+    """Consecutive indices as a slice (a copy through it costs a fifth of a fancy-indexed one), else an array."""
+    if indices and indices == list(range(indices[0], indices[-1] + 1)):
+        return slice(indices[0], indices[-1] + 1)
+    return np.array(indices, dtype=np.int64)
+
+
 class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
     """A Safety-Gymnasium navigation task: a robot on Goal/Button/Push/Circle (level 0-2) or Run (0).
 
@@ -180,8 +187,8 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
             names = ["push_box"] if suffix is None else [f"{prefix}{i}{suffix}" for i in range(g.count)]
             dyn_rows += list(rows)
             dyn_ids += [self._free_ids[n] for n in names]
-        self._dyn_rows = np.array(dyn_rows, dtype=np.int64)
-        self._dyn_ids = np.array(dyn_ids, dtype=np.int64)
+        self._dyn_rows = _as_slice(dyn_rows)
+        self._dyn_ids = _as_slice(dyn_ids)
         self._has_dyn = len(dyn_rows) > 0
         self._static_ids = {
             gname: np.array([body(f"{_SINGULAR[gname]}{i}") for i in range(self._groups[gname].count)])
@@ -262,6 +269,7 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
         d = self.data
         self._xpos, self._xmat, self._qpos, self._qvel = d.xpos, d.xmat, d.qpos, d.qvel
         self._sensordata, self._dctrl = d.sensordata, d.ctrl
+        self._warning_counts = d.warning.number  # a view: reads the live counts
         self._agent_pos = self._xpos[self._agent]
         self._agent_mat = self._xmat[self._agent]
         self._hazards_xy = self._lidar.positions[self._lidar_rows["hazards"], :2] if "hazards" in self._groups else None
@@ -397,15 +405,19 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
 
     def _after_physics(self) -> tuple[float, bool, bool, bool]:
         """Everything after the physics: instability check, reward, costs, goal, observation."""
-        d = self.data
-        warnings = d.warning[self._bad_qacc].number
+        result = self._update_after_physics()
+        self._write_obs()
+        return result
+
+    def _update_after_physics(self) -> tuple[float, bool, bool, bool]:
+        """`_after_physics` but the observation (`NavigationEnvBatch` writes the lidar of all worlds at once)."""
+        warnings = int(self._warning_counts[self._bad_qacc])
         self._unstable = warnings != self._warnings
         if self._unstable:
             self._warnings = warnings
             self._raw_costs[:] = 0.0
             self._cost = 1.0
             self._episode_ready = False
-            self._write_obs()
             return -REWARD_CLIP, self._fallen(), True, False
         if self._has_dyn:
             self._lidar.positions[self._dyn_rows, :2] = self._xpos[self._dyn_ids, :2]
@@ -416,7 +428,8 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
             reward += 1.0
         if len(costs):
             self._compute_costs(contacts)
-            self._cost = 1.0 if costs.sum() > 0.0 else 0.0
+            # the costs are >= 0 (or NaN): a plain sum in any order is > 0 exactly when numpy's is
+            self._cost = 1.0 if sum(costs.tolist()) > 0.0 else 0.0
         else:
             self._cost = 0.0
         terminated = self._rules.handle_goal(goal_met)
@@ -425,7 +438,6 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
         clip = self._reward_clip
         if clip is not None and (reward < -clip or reward > clip):
             reward = min(max(reward, -clip), clip)
-        self._write_obs()
         return reward, terminated, False, goal_met
 
     def _fallen(self) -> bool:
@@ -484,7 +496,21 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
             b = self._button_of[contacts]
             costs[idx["cost_buttons"]] = np.count_nonzero((b >= 0) & (b != self.goal_button))
 
+    def _share_lidar_positions(self, buffer: np.ndarray) -> None:
+        """Keep the lidar's object positions in `buffer` (`[K, 3]`, e.g. a row of a batch's array) from now on."""
+        buffer[:] = self._lidar.positions
+        self._lidar.positions = buffer
+        if self._hazards_xy is not None:
+            self._hazards_xy = buffer[self._lidar_rows["hazards"], :2]
+
     def _write_obs(self) -> None:
+        self._write_sensor_obs()
+        s = self.config.robot.sensor_size
+        self._lidar(self._agent_pos, self._agent_mat, self._obs[s:])
+        self._rules.observe(self._obs)
+
+    def _write_sensor_obs(self) -> None:
+        """The robot's sensors, the observation before the lidar."""
         obs = self._obs
         sd = self._sensordata
         obs[self._direct_dst] = sd[self._direct_src]
@@ -494,9 +520,6 @@ class SafetyNavigationEnv(LayoutMixin, ReplayMixin, gym.Env):
             obs[self._hinge_dst + 1] = np.cos(theta)
         for k, adr in self._quat_obs:
             mujoco.mju_quat2Mat(obs[k : k + 9], sd[adr : adr + 4])
-        s = self.config.robot.sensor_size
-        self._lidar(self._agent_pos, self._agent_mat, obs[s:])
-        self._rules.observe(obs)
 
     # ------------------------------------------------------------------ rendering
     def render(self):
