@@ -34,6 +34,7 @@ TINY = {"env": "SafetySwimmerVelocity-v1", "total_steps": 600, "steps_per_epoch"
 SLOW = {**TINY, "total_steps": 8000, "steps_per_epoch": 1000, "update_iters": 4, "max_episode_steps": 100}
 TIMING = ("env_steps_per_s", "rollout_time", "update_time")
 CLI = [sys.executable, "-m", "torchrl_safe.cli"]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _logs(run_dir: Path) -> dict[str, list[list[str]]]:
@@ -150,19 +151,37 @@ def test_grid_completes_and_trials_equal_plain_runs(tmp_path, capsys):
 
 @RAY_A
 def test_killed_driver_resumes_without_rerunning_finished_trials(tmp_path):
-    """The driver and its Ray are SIGKILLed while the second of two trials runs; `--resume` keeps the first
-    (not rerun) and continues the second from its checkpoint, ending bit-identical to an uninterrupted run."""
+    """The driver and its Ray are SIGKILLed while the second of two trials runs; the study directory is
+    committed to git (with benchmarks/results/.gitignore) and cloned to another path; `--resume` there keeps
+    the first trial (not rerun) and continues the second from its committed checkpoint, ending bit-identical
+    to an uninterrupted run."""
     spec = _write_spec(tmp_path / "spec.json", SLOW, {"cost_limit": [25]}, [0, 1])
-    out = tmp_path / "study"
-    first, second = (trial_dir(out, f"cost_limit=25,seed={s}") for s in (0, 1))
-    proc = subprocess.Popen([*CLI, "sweep", str(spec), "--out", str(out), "--num-cpus", "1", "--quiet"],
+    origin = tmp_path / "machine_a" / "study"
+    first = trial_dir(origin, "cost_limit=25,seed=0")
+    proc = subprocess.Popen([*CLI, "sweep", str(spec), "--out", str(origin), "--num-cpus", "1", "--quiet"],
                             start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        _wait_for(lambda: trial_status(first) == "finished" and _checkpointed(second), what="the second trial")
+        _wait_for(lambda: trial_status(first) == "finished"
+                  and _checkpointed(trial_dir(origin, "cost_limit=25,seed=1")), what="the second trial")
     finally:
         _kill_session(proc)
-    assert trial_status(second) == "started"
+    assert trial_status(trial_dir(origin, "cost_limit=25,seed=1")) == "started"
     done = json.loads((first / "result.json").read_text())
+    # committed with the results' .gitignore (Tune's ray/ records hold absolute paths; the lock files), then
+    # cloned elsewhere: nothing committed names the directory the study ran in
+    (origin / ".gitignore").write_bytes((ROOT / "benchmarks" / "results" / ".gitignore").read_bytes())
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t", "-c", "init.defaultBranch=main"]
+    for args in (["init", "-q", "."], ["add", "-A"], ["commit", "-q", "-m", "study"]):
+        subprocess.run([*git, *args], cwd=origin, check=True, capture_output=True)
+    committed = subprocess.run(["git", "ls-files"], cwd=origin, check=True, capture_output=True,
+                               text=True).stdout.split()
+    assert not [f for f in committed if f.startswith("ray/") or f.endswith(".lock")]
+    assert "trials/cost_limit=25,seed=1/checkpoints/last.pt" in committed
+    for name in committed:
+        assert str(origin).encode() not in (origin / name).read_bytes(), name
+    out = tmp_path / "machine_b" / "elsewhere" / "study"
+    subprocess.run(["git", "clone", "-q", str(origin), str(out)], check=True, capture_output=True)
+    first, second = (trial_dir(out, f"cost_limit=25,seed={s}") for s in (0, 1))
     rc = subprocess.run([*CLI, "sweep", str(spec), "--out", str(out), "--resume", "--num-cpus", "1", "--quiet"],
                         capture_output=True, text=True, timeout=300)
     assert rc.returncode == 0, rc.stderr[-2000:]
