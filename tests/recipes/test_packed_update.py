@@ -194,11 +194,13 @@ def test_fused_update_equals_the_loss_module_update(tmp_path, surrogate, normali
 
 
 def test_fused_update_is_used_only_where_it_is_the_same_math(tmp_path):
-    assert type(OnPolicyRun(tiny(), tmp_path / "default", progress=False).parts.updater) is FusedPPOUpdater
-    reasons = {"ent": "entropy bonus", "ip3o": "not a plain ClipPPOLagLoss", "off": "fused_update is off",
+    for algo in ("ppo_lag", "focops", "ipo", "pdo", "p3o", "ip3o"):
+        run = OnPolicyRun(tiny(algo=algo), tmp_path / algo, progress=False)
+        assert type(run.parts.updater) is FusedPPOUpdater and "update_declined" not in run.parts.paths, algo
+    reasons = {"ent": "entropy bonus", "focops_ent": "entropy bonus", "off": "fused_update is off",
                "compiled": "compile is on"}
-    for name, kw in [("ent", dict(entropy_coeff=0.01)), ("ip3o", dict(algo="ip3o")), ("off", dict(fused_update=False)),
-                     ("compiled", dict(compile=True))]:
+    for name, kw in [("ent", dict(entropy_coeff=0.01)), ("focops_ent", dict(algo="focops", entropy_coeff=0.01)),
+                     ("off", dict(fused_update=False)), ("compiled", dict(compile=True))]:
         run = OnPolicyRun(tiny(**kw), tmp_path / name, progress=False)
         assert type(run.parts.updater) is PPOUpdater, name
         assert run.parts.paths["update"] == "PPOUpdater" and reasons[name] in run.parts.paths["update_declined"], name

@@ -82,12 +82,16 @@ class FusedPPOUpdater(PPOUpdater):
     @staticmethod
     def same_math(loss, policy_head) -> bool:
         """Whether the packed step computes exactly what `loss` does (the loss and head side)."""
-        from ...objectives import ClipPPOLagLoss
+        return FusedPPOUpdater._loss_declined(loss, policy_head) is None
+
+    @staticmethod
+    def _loss_declined(loss, policy_head) -> str | None:
+        """Why the packed step would not compute what `loss` does (the loss and head side), or `None`."""
+        from .policy_terms import declined
 
         obs_keys = [list(m.in_keys) for m in (policy_head, loss.critic_network, loss.cost_critic_network)]
-        return (
-            type(loss) is ClipPPOLagLoss
-            and isinstance(getattr(policy_head, "module", None), GaussianHead)
+        plain = (
+            isinstance(getattr(policy_head, "module", None), GaussianHead)
             and len(obs_keys[0]) == 1 and obs_keys[1] == obs_keys[2] == obs_keys[0]
             and not loss.entropy_bonus
             and loss.critic_coeff is not None
@@ -99,13 +103,17 @@ class FusedPPOUpdater(PPOUpdater):
             and loss.loss_critic_type == "l2"
             and loss.separate_cost_critic_loss  # the two critic terms, as the fused step logs them
         )
+        if not plain:
+            return ("the loss is not over a GaussianHead with l2 critics, without an entropy bonus, value clipping "
+                    "or per-minibatch normalisation")
+        return declined(loss, policy_head)
 
     @classmethod
     def _pack(cls, loss, policy_head, optimizer, clip_groups) -> tuple[PackedMLPs | None, str | None]:
         """The packed networks, or `None` and why they cannot be packed into the same math."""
-        if not cls.same_math(loss, policy_head):
-            return None, ("the loss is not a plain ClipPPOLagLoss over a GaussianHead (l2 critics, no entropy bonus, "
-                          "value clipping or per-minibatch normalisation)")
+        reason = cls._loss_declined(loss, policy_head)
+        if reason is not None:
+            return None, reason
         head = policy_head.module
         try:
             packed = PackedMLPs([head.mean, loss.critic_network.module, loss.cost_critic_network.module],
@@ -139,9 +147,12 @@ class FusedPPOUpdater(PPOUpdater):
         self.packed = packed
         self.adam = PackedAdam(optimizer, packed, self.max_grad_norm)
         self._log_std, self._log_std_grad = packed.extra(0), packed.extra_grad(0)
-        names = ["loss_objective", "loss_critic", "loss_cost_critic", "clip_fraction"]
+        from .policy_terms import policy_term
+
+        self.term = policy_term(loss)
+        names = [*self.term.names, "loss_critic", "loss_cost_critic", "clip_fraction"]
         if loss.critic_l2_coeff:
-            names.insert(3, "loss_critic_l2")
+            names.insert(-1, "loss_critic_l2")
         if set(names) != set(update_metric_names(loss)):  # one set of names on both paths
             raise AssertionError(f"fused metrics {names} differ from the loss's {update_metric_names(loss)}.")
         self.metric_names = names
@@ -150,20 +161,20 @@ class FusedPPOUpdater(PPOUpdater):
         """Take over the optimiser's state, read the loss's constants, and put the columns the step
         reads side by side in one `[N, F]` tensor (one gather per minibatch).
 
-        With the mixed cost surrogate, the mixed advantage `combine(A_R, A_C)` depends on
-        the samples and the epoch's multiplier only: it is computed here, once for the
-        epoch (elementwise, the same numbers as per minibatch), and stored as one column.
+        Between the log-probabilities and the value targets lie the policy term's columns
+        (`policy_terms`): with a mixed advantage `combine(A_R, A_C)`, which depends on the
+        samples and the epoch's multiplier only, that is computed here, once for the epoch
+        (elementwise, the same numbers as per minibatch), and stored as one column.
         """
+        self.term.check()
         self.adam.sync()
         self._clip = clip_bounds(self.loss)
         self._critic_coeffs = (float(self.loss.critic_coeff), float(self.loss.cost_critic_coeff))
         keys = self.loss.tensor_keys
-        self._mixed = self.loss.cost_surrogate == "mixed"
         names = [self.policy_head.in_keys[0], keys.action, keys.sample_log_prob, keys.advantage,
                  keys.cost_advantage, keys.value_target, keys.cost_value_target]
         columns = [flat.get(k).reshape(flat.numel(), -1) for k in names]
-        if self._mixed:
-            columns[3:5] = [self.loss.mixed_advantage(columns[3], columns[4])]
+        columns[3:5] = self.term.columns(flat, columns[3], columns[4])
         self._columns, start = [], 0
         for c in columns:
             self._columns.append(slice(start, start + c.shape[-1]))
@@ -194,7 +205,7 @@ class FusedPPOUpdater(PPOUpdater):
         """One gradient step on the packed networks; returns the values of `metric_names`.
 
         Forward: the three networks as one batched MLP. The policy term and its
-        gradient are `surrogate_and_grad`; the critic terms are the l2 loss (and the
+        gradient are the loss's term (`policy_terms`); the critic terms are the l2 loss (and the
         L2 parameter penalty). The backward pass (Gaussian log-density, then the
         networks) is written out: no autograd graph.
         """
@@ -216,12 +227,9 @@ class FusedPPOUpdater(PPOUpdater):
         ratio, clipped_ratio = log_weight.exp(), clipped.exp()
         value_error = out[1, :, :1] - value_target
         cost_value_error = out[2, :, :num_costs] - cost_value_target
-        if self._mixed:  # the column holds the mixed advantage
-            gain, d_gain = clipped_surrogate_and_grad(ratio, clipped_ratio, advantages[0])
-        else:
-            gain, d_gain = surrogate_and_grad(loss, ratio, clipped_ratio, *advantages)
+        policy_terms, d_log_prob, kl_grads = self.term(advantages, ratio, clipped_ratio, loc, log_std, d_scale)
         terms = [
-            -gain.mean(),
+            *policy_terms,
             value_error.square().mean() * const["critic"],
             cost_value_error.square().mean() * const["cost_critic"],
         ]
@@ -230,13 +238,16 @@ class FusedPPOUpdater(PPOUpdater):
             terms.append(packed.data[1:].square().sum() * const["critic_l2"])
         terms.append((clipped != log_weight).float().mean())  # the clip fraction
         # the chain rule, written out: loss terms -> log-density -> (loc, log std) and the values
-        d_log_prob = d_gain.mul_(d_scale)
         torch.mul(d_log_prob * z, inv_scale, out=grad_out[0, :, :act_dim])  # d log N(a; loc, s) / d loc = z / s
+        if kl_grads is not None:  # the term's own dependence on loc
+            grad_out[0, :, :act_dim].add_(kl_grads[0])
         torch.mul(value_error, value_scale, out=grad_out[1, :, :1])
         torch.mul(cost_value_error, cost_value_scale, out=grad_out[2, :, :num_costs])
         packed.backward(grad_out, cache)
         if l2:
             packed.grad[1:].add_(packed.data[1:], alpha=2 * l2)
         torch.sum(d_log_prob * (z2 - const["1"]), 0, out=self._log_std_grad)  # d / d log s = z^2 - 1
+        if kl_grads is not None:  # and on log s
+            self._log_std_grad.add_(kl_grads[1])
         self.adam.step()
         return torch.stack(terms)
