@@ -16,7 +16,8 @@ from torchrl_safe.recipes.algorithm import check_reads
 from torchrl_safe.recipes.build import build_run, make_training_env
 from torchrl_safe.recipes.config import OMNISAFE_MODEL, PRESETS, config_from
 from torchrl_safe.recipes.registry import ALGORITHMS, default_preset
-from torchrl_safe.recipes.updaters import CRPOUpdater, CUPUpdater, PCPOUpdater, PPOUpdater, TrustRegionUpdater
+from torchrl_safe.recipes.fast import FusedPPOUpdater
+from torchrl_safe.recipes.updaters import CRPOUpdater, CUPUpdater, PCPOUpdater, TrustRegionUpdater
 
 torch.set_num_threads(1)
 TOY = register_toy_task()
@@ -69,7 +70,7 @@ def tiny(algo, **kw):
 
 
 @pytest.mark.parametrize("algo, updater", [
-    ("focops", PPOUpdater), ("cup", CUPUpdater), ("ipo", PPOUpdater), ("pdo", PPOUpdater),
+    ("focops", FusedPPOUpdater), ("cup", CUPUpdater), ("ipo", FusedPPOUpdater), ("pdo", FusedPPOUpdater),
     ("rcpo", TrustRegionUpdater), ("pcpo", PCPOUpdater), ("crpo", CRPOUpdater)])
 def test_each_recipe_builds_its_parts(algo, updater):
     parts = build_run(tiny(algo))
