@@ -6,8 +6,9 @@
   `ProbabilisticActor`), which collects on both rollout paths;
 - `mlp`: the one parser of `Linear (activation Linear)*` networks and their one plain
   forward, which the policy, the packed networks and the SAC step run;
-- `packed_mlp`, `packed_adam`, `ppo`: `FusedPPOUpdater`, PPO's gradient step with the
-  three networks packed into one (against `PPOUpdater`);
+- `packed_mlp`, `packed_adam`, `ppo`, `policy_terms`: `FusedPPOUpdater`, PPO's gradient step with the
+  three networks packed into one (against `PPOUpdater`), for each first-order loss whose policy
+  objective `policy_terms` differentiates in closed form;
 - `sac`: `FusedSACUpdater`, SAC's gradient step on plain tensors (against `OffPolicyUpdater`);
 - `gates`: the record of the path each stage takes and why a fast one was declined.
 

@@ -1,8 +1,9 @@
 """`FusedPPOUpdater`: `PPOUpdater`'s gradient step with the three networks packed into one.
 
-Where it is the same math (`FusedPPOUpdater.same_math`: a plain `ClipPPOLagLoss`
-with a Gaussian head and l2 critic losses, no entropy bonus, no value clipping,
-no per-minibatch normalisation; MLPs of equal widths on one observation key; a
+Where it is the same math (`FusedPPOUpdater.same_math`: a `ClipPPOLagLoss`, `IPOLoss`,
+`PDOLoss`, `FOCOPSLoss`, `CELUPenaltyLoss` or `P3OLoss`, whose policy objective and its
+derivative are a term of `policy_terms`, with a Gaussian head and l2 critic losses,
+no entropy bonus, no value clipping, no per-minibatch normalisation; MLPs of equal widths on one observation key; a
 default `torch.optim.Adam` with one clip group per network), the actor's mean
 MLP, its log std and both critics run as one batched MLP (`PackedMLPs`) and the
 clipped Adam step is taken on the packed buffer (`PackedAdam`). The passes, the
