@@ -147,3 +147,33 @@ def test_the_old_import_paths_are_the_new_objects():
         fast.FusedPPOUpdater, fast.PackedAdam, fast.FusedSACUpdater, fast.EpochCollector)
     assert NonFiniteObservation is nonfinite.NonFiniteObservation
     assert rollout_path is fast.gates.rollout_path
+
+
+class _Stopped(Exception):
+    pass
+
+
+def _stop(metrics):
+    raise _Stopped()
+
+
+def test_a_resume_on_other_fast_paths_warns_that_it_is_not_bit_identical(tmp_path):
+    import warnings
+
+    from torchrl_safe.recipes.run import FastPathChangedWarning
+
+    run = OnPolicyRun(on_policy(total_steps=300), tmp_path, progress=False)
+    run.on_epoch.append(_stop)  # after the first epoch's checkpoint
+    with pytest.raises(_Stopped):
+        run.train()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FastPathChangedWarning)  # the same code: the same paths, no warning
+        OnPolicyRun.resume(tmp_path, progress=False).close()
+    config = tmp_path / "config.json"
+    data = json.loads(config.read_text())
+    data["fast_paths"]["update"] = "PPOUpdater"  # as if an older version had trained it on the loss module
+    config.write_text(json.dumps(data))
+    with pytest.warns(FastPathChangedWarning, match="update: 'PPOUpdater' -> 'FusedPPOUpdater'.*not bit-identical"):
+        run = OnPolicyRun.resume(tmp_path, progress=False)
+    run.train()
+    assert json.loads(config.read_text())["fast_paths"]["update"] == "FusedPPOUpdater"  # the record follows

@@ -22,10 +22,12 @@ line. The subclasses bring `family`, the state only they hold and the loop itsel
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
 import sys
+import warnings
 from pathlib import Path
 from typing import Any, Callable
 
@@ -33,10 +35,10 @@ from torchrl.record.loggers import TensorboardLogger, get_logger
 
 from ..dirlock import LOCK_FILE, DirectoryLock, unique_tmp
 from .checkpoint import CheckpointError, load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from .config import TrainConfig
+from .config import FAST_PATHS_KEY, TrainConfig
 from .fast.gates import path_metrics, paths_line
 
-__all__ = ["Run", "NonFiniteError", "CHECKPOINT", "LOG_NAME"]
+__all__ = ["Run", "NonFiniteError", "FastPathChangedWarning", "CHECKPOINT", "LOG_NAME"]
 
 CHECKPOINT = Path("checkpoints") / "last.pt"
 LOG_NAME = "train"
@@ -109,6 +111,25 @@ def _open_logger(logger: str, run_dir: Path, resumed_at: int | None):
     if logger == "tensorboard" and resumed_at is not None:
         return _ResumedTensorboardLogger(LOG_NAME, str(run_dir), purge_step=resumed_at + 1)
     return get_logger(logger, logger_name=str(run_dir), experiment_name=LOG_NAME)
+
+
+class FastPathChangedWarning(UserWarning):
+    """A resumed run takes other fast paths than it trained with (newer code): the same math to float
+    tolerance, but not bit-identical to an uninterrupted run."""
+
+
+def _warn_if_paths_changed(config: Path, paths: dict[str, str]) -> None:
+    """Warn (`FastPathChangedWarning`) where `config`'s recorded `fast_paths` differ from the ones taken now."""
+    try:
+        before = json.loads(config.read_text()).get(FAST_PATHS_KEY)
+    except (OSError, ValueError):
+        return  # no readable record to compare with (the checkpoint's config is checked elsewhere)
+    if isinstance(before, dict) and before != dict(paths):
+        changed = ", ".join(f"{k}: {before.get(k)!r} -> {paths.get(k)!r}" for k in sorted(before.keys() | paths.keys())
+                            if before.get(k) != paths.get(k))
+        warnings.warn(f"{config.parent}: this run trained on other fast paths than this code takes ({changed}); "
+                      "it continues with the same math, but not bit-identical to an uninterrupted run.",
+                      FastPathChangedWarning, stacklevel=3)
 
 
 def _save_config(cfg: TrainConfig, path: Path, fast_paths: dict[str, str] | None = None) -> None:
@@ -246,6 +267,7 @@ class Run:
                 self._load_state_dict(_state)
                 _truncate_csv_logs(self.run_dir / LOG_NAME / "scalars", self.env_steps)
                 self._saved_epoch = self.epoch
+                _warn_if_paths_changed(self.run_dir / "config.json", self.parts.paths)
             _save_config(cfg, self.run_dir / "config.json", self.parts.paths)
             self.logger = _open_logger(cfg.logger, self.run_dir, self.env_steps if _state is not None else None)
         except BaseException:
