@@ -53,7 +53,7 @@ def test_the_default_run_records_every_fast_path_taken(tmp_path):
     ("reward normalisation", dict(normalize_reward=True), "rollout", "'RunningRewardNorm'], not make_env's"),
     ("EpochCollector switch", dict(fast_rollout=False), "rollout", "fast_rollout is off"),
     ("plain forward", dict(), "policy", "the actor's mean is not a plain MLP (layer 3 of the MLP is Identity()"),
-    ("fused PPO", dict(entropy_coeff=0.01), "update", "no entropy bonus"),
+    ("fused PPO", dict(entropy_coeff=0.01), "update", "without an entropy bonus"),
     ("fused PPO switch", dict(fused_update=False), "update", "fused_update is off"),
     ("compile", dict(compile=True), "update", "compile is on"),
 ])

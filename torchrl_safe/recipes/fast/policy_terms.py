@@ -29,9 +29,35 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from .ppo import clipped_surrogate_and_grad, surrogate_and_grad
 
-__all__ = ["ClippedTerm", "UnclippedTerm", "FOCOPSTerm", "PenaltyTerm", "policy_term", "declined"]
+__all__ = ["ClippedTerm", "UnclippedTerm", "FOCOPSTerm", "PenaltyTerm", "policy_term", "declined", "surrogate_and_grad",
+           "clipped_surrogate_and_grad"]
+
+
+def clipped_surrogate_and_grad(ratio, clipped_ratio, adv):
+    """`min(r A, c A)` `[*B, 1]` for one advantage `A`, and its derivative in the log-ratio
+    (see `surrogate_and_grad`)."""
+    unclipped, clipped = ratio * adv, clipped_ratio * adv
+    return torch.minimum(unclipped, clipped), (unclipped <= clipped) * unclipped
+
+
+def surrogate_and_grad(loss, ratio, clipped_ratio, reward_adv, cost_adv):
+    """`ClipPPOLagLoss`'s per-sample policy surrogate `[*B, 1]` and its derivative in the log-ratio.
+
+    With `ratio = exp(w)` and `clipped_ratio = exp(clamp(w))`, `d min(r a, c a) / d w`
+    is `a r` where `r a <= c a` and 0 elsewhere, and `d max(r a, c a) / d w` is `a r`
+    where `r a >= c a`: the clipped branch carries a gradient only inside the
+    clamp, where it equals the unclipped one (autograd splits ties in halves,
+    which sum to the same). `combine` is linear, so the pessimistic surrogate's
+    gradient is `combine` of its parts' gradients. Tested equal to autograd through
+    the loss's forward.
+    """
+    if loss.cost_surrogate == "mixed":
+        return clipped_surrogate_and_grad(ratio, clipped_ratio, loss.mixed_advantage(reward_adv, cost_adv))
+    r_unclipped, r_clipped = ratio * reward_adv, clipped_ratio * reward_adv
+    c_unclipped, c_clipped = ratio * cost_adv, clipped_ratio * cost_adv
+    gain = loss.combine(torch.minimum(r_unclipped, r_clipped), torch.maximum(c_unclipped, c_clipped))
+    return gain, loss.combine((r_unclipped <= r_clipped) * r_unclipped, (c_unclipped >= c_clipped) * c_unclipped)
 
 
 class _Term:

@@ -33,6 +33,7 @@ from ..models import GaussianHead
 from ..updaters.ppo import PPOUpdater, update_metric_names
 from .packed_adam import PackedAdam
 from .packed_mlp import PackedMLPs
+from .policy_terms import clipped_surrogate_and_grad, declined, policy_term, surrogate_and_grad
 
 __all__ = ["FusedPPOUpdater", "surrogate_and_grad", "clipped_surrogate_and_grad", "clip_bounds"]
 
@@ -45,32 +46,6 @@ def clip_bounds(loss) -> tuple[float, float]:
     else:
         low, high = float(buffers["clip_epsilon_low"]), float(buffers["clip_epsilon_high"])
     return math.log1p(-low), math.log1p(high)
-
-
-def clipped_surrogate_and_grad(ratio, clipped_ratio, adv):
-    """`min(r A, c A)` `[*B, 1]` for one advantage `A`, and its derivative in the log-ratio
-    (see `surrogate_and_grad`)."""
-    unclipped, clipped = ratio * adv, clipped_ratio * adv
-    return torch.minimum(unclipped, clipped), (unclipped <= clipped) * unclipped
-
-
-def surrogate_and_grad(loss, ratio, clipped_ratio, reward_adv, cost_adv):
-    """`ClipPPOLagLoss`'s per-sample policy surrogate `[*B, 1]` and its derivative in the log-ratio.
-
-    With `ratio = exp(w)` and `clipped_ratio = exp(clamp(w))`, `d min(r a, c a) / d w`
-    is `a r` where `r a <= c a` and 0 elsewhere, and `d max(r a, c a) / d w` is `a r`
-    where `r a >= c a`: the clipped branch carries a gradient only inside the
-    clamp, where it equals the unclipped one (autograd splits ties in halves,
-    which sum to the same). `combine` is linear, so the pessimistic surrogate's
-    gradient is `combine` of its parts' gradients. Tested equal to autograd through
-    the loss's forward.
-    """
-    if loss.cost_surrogate == "mixed":
-        return clipped_surrogate_and_grad(ratio, clipped_ratio, loss.mixed_advantage(reward_adv, cost_adv))
-    r_unclipped, r_clipped = ratio * reward_adv, clipped_ratio * reward_adv
-    c_unclipped, c_clipped = ratio * cost_adv, clipped_ratio * cost_adv
-    gain = loss.combine(torch.minimum(r_unclipped, r_clipped), torch.maximum(c_unclipped, c_clipped))
-    return gain, loss.combine((r_unclipped <= r_clipped) * r_unclipped, (c_unclipped >= c_clipped) * c_unclipped)
 
 
 class FusedPPOUpdater(PPOUpdater):
@@ -88,7 +63,6 @@ class FusedPPOUpdater(PPOUpdater):
     @staticmethod
     def _loss_declined(loss, policy_head) -> str | None:
         """Why the packed step would not compute what `loss` does (the loss and head side), or `None`."""
-        from .policy_terms import declined
 
         obs_keys = [list(m.in_keys) for m in (policy_head, loss.critic_network, loss.cost_critic_network)]
         plain = (
@@ -148,7 +122,6 @@ class FusedPPOUpdater(PPOUpdater):
         self.packed = packed
         self.adam = PackedAdam(optimizer, packed, self.max_grad_norm)
         self._log_std, self._log_std_grad = packed.extra(0), packed.extra_grad(0)
-        from .policy_terms import policy_term
 
         self.term = policy_term(loss)
         names = [*self.term.names, "loss_critic", "loss_cost_critic", "clip_fraction"]
