@@ -13,7 +13,8 @@ ms per gradient step and their ratio.
 from __future__ import annotations
 
 import argparse
-import time
+import sys
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
@@ -24,6 +25,9 @@ from torchrl_safe.recipes.algorithms.ppo import shared_loss_kwargs
 from torchrl_safe.recipes.fast import FusedPPOUpdater
 from torchrl_safe.recipes.models import make_actor, make_critic
 from torchrl_safe.recipes.updaters import PPOUpdater
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from packed_step import time_pass  # noqa: E402
 
 OBS, ACT, HIDDEN, MINIBATCH = 60, 2, 64, 64
 LOSSES = {"ppo_lag": (ClipPPOLagLoss, {}), "focops": (FOCOPSLoss, {}), "ipo": (IPOLoss, {}), "pdo": (PDOLoss, {}),
@@ -59,16 +63,6 @@ def build(cls, kwargs, fused: bool, samples: int, seed: int = 0):
     flat = batch.select(*loss.in_keys, "loc", "scale", "advantage", "cost_advantage", "value_target",
                         "cost_value_target", strict=False)
     return updater, updater.begin_epoch(flat)
-
-
-def time_pass(updater, data, seed: int) -> float:
-    """ms per step of one pass over `data` in the permutation drawn from `seed`."""
-    n = data.shape[0] if isinstance(data, torch.Tensor) else data.numel()
-    idxs = torch.randperm(n, generator=torch.Generator().manual_seed(seed)).split(MINIBATCH)
-    t0 = time.perf_counter()
-    for idx in idxs:
-        updater.step(data, idx)
-    return (time.perf_counter() - t0) / len(idxs) * 1e3
 
 
 def main() -> None:

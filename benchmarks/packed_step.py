@@ -89,8 +89,9 @@ def bmm_gflops(k: int = 256, reps: int = 200) -> float:
 
 
 def time_pass(updater, data, seed: int) -> float:
-    """ms per step of one pass over `data` in the permutation drawn from `seed`."""
-    idxs = torch.randperm(len(data), generator=torch.Generator().manual_seed(seed)).split(MINIBATCH)
+    """ms per step of one pass over `data` (the packed columns, or a flat TensorDict) in the permutation
+    drawn from `seed`."""
+    idxs = torch.randperm(data.shape[0], generator=torch.Generator().manual_seed(seed)).split(MINIBATCH)
     t0 = time.perf_counter()
     for idx in idxs:
         updater.step(data, idx)
